@@ -41,8 +41,10 @@ __all__ = [
     "load_mesh_pair",
     "iou_at",
     "iterations_to",
+    "seconds_to",
     "summary_row",
     "iou_table",
+    "quality_at",
     "write_table",
     "write_json",
     "plot_runs",
@@ -194,6 +196,19 @@ def iterations_to(result: MorphResult, threshold: float) -> int | None:
     return None
 
 
+def seconds_to(result: MorphResult, threshold: float) -> float | None:
+    """Loop seconds (sum of the stage timings) until the IoU first reaches ``threshold``.
+
+    None if it never does; 0.0 if the start already does.
+    """
+    total = 0.0
+    for r in result.history:
+        total += sum(r.seconds.values())
+        if r.iou >= threshold:
+            return total
+    return None
+
+
 def summary_row(
     run: Run,
     checkpoints: Sequence[int] = CHECKPOINTS,
@@ -201,7 +216,8 @@ def summary_row(
 ) -> dict[str, Any]:
     """One flat table row: label, IoU at checkpoints, iterations to thresholds, times, quality.
 
-    Column names: ``iou@K``, ``it_to_T`` (None when never reached),
+    Column names: ``iou@K``, ``it_to_T`` (None when never reached), ``s_to_T``
+    (loop seconds until then, :func:`seconds_to`),
     ``final_iou``, ``iterations``, ``wall_s``, ``cpu_s``, ``wall_s_per_it``,
     ``cpu_s_per_it`` (totals over iterations run, setup included),
     ``loop_s_per_it`` (median of the loop's stage timings), then the
@@ -212,6 +228,7 @@ def summary_row(
     row: dict[str, Any] = {"method": run.label}
     row.update({f"iou@{k}": v for k, v in iou_at(res, checkpoints).items()})
     row.update({f"it_to_{t:g}": iterations_to(res, t) for t in thresholds})
+    row.update({f"s_to_{t:g}": seconds_to(res, t) for t in thresholds})
     row.update(
         {
             "final_iou": float(res.iou[-1]),
@@ -226,6 +243,22 @@ def summary_row(
     if run.quality is not None:
         row.update(run.quality.row())
     return row
+
+
+def quality_at(run: Run, iterations: Iterable[int] | None = None) -> list[dict[str, Any]]:
+    """Structural measures of the mesh at saved iterations (all saved ones by default).
+
+    Rows ``{"method", "iteration", **MeshQuality.row()}`` against the start
+    mesh; iterations that were not saved are skipped.
+    """
+    res = run.result
+    its = sorted(res.snapshots) if iterations is None else [i for i in iterations]
+    start = res.mesh_at(0)
+    return [
+        {"method": run.label, "iteration": int(i), **mesh_quality(start, res.mesh_at(i)).row()}
+        for i in its
+        if i in res.snapshots
+    ]
 
 
 def iou_table(runs: Sequence[Run]) -> dict[str, list[float]]:
