@@ -326,12 +326,34 @@ class Centroids(Strategy):
         return Samples(uv, masses, self.p, lift, self.lift)
 
 
+#: Plan choices of the pixel strategy (see :class:`Pixels`).
+PIXEL_PLANS = ("solver", "relay")
+#: Face-averaging rules of the pixel strategy's lift (see :class:`Pixels`).
+PIXEL_AVERAGES = ("all", "moving")
+
+
+@dataclass(frozen=True, eq=False)
+class _PixelFragments:
+    """The rendered source silhouette: samples, and every (sample, face) pair of Eq. 10."""
+
+    positions: np.ndarray  # (N, 2) in the transport camera's pixel units
+    sample_of_pixel: np.ndarray  # (H·W,) sample index of each rendering pixel, -1 outside
+    shape: tuple[int, int]  # rendering (H, W)
+    scale: np.ndarray  # transport pixels per rendering pixel, (sx, sy)
+    sample: np.ndarray  # (K,) sample of each fragment
+    face: np.ndarray  # (K,) face of each fragment
+    blocks: np.ndarray  # (K, 3, 2) backprojection at the fragment's point
+
+
 @dataclass(frozen=True)
 class Pixels(Strategy):
     """Pixel centres of the rendered source silhouette, uniform mass, p = 1 (Eq. 9–10).
 
     Parameters
     ----------
+    lift : {"pinv", "transpose"}
+        How each pixel's vector is backprojected at each face in its visual
+        cone, at that face's depth there.
     resolution : int or (W, H) or None
         Rendering resolution of the source silhouette; the paper uses 128²
         to 512² and finds the coarser ones converge faster (Fig. 2). Default
@@ -339,9 +361,21 @@ class Pixels(Strategy):
         renders at the camera's resolution. Sample positions
         are always given in the camera's pixel units, so they compare with
         its target (see :meth:`velocity` for how the target is pooled).
-    lift : {"pinv", "transpose"}
-        How each pixel's vector is backprojected at each face in its visual
-        cone, at that face's depth there.
+    p : {1, 2}
+        Cost exponent: 1 is the paper's (Eq. 10 uses ∇W¹); 2 transports the
+        same samples quadratically (unique plan, barycentric velocities).
+    plan : {"solver", "relay"}
+        Which W1 subgradient to lift (p = 1 only; the W1 plan is not unique
+        where the silhouettes overlap). ``"solver"``: the plan the solver
+        returns, which keeps the overlap's shared mass in place
+        (:func:`otsil.w1.common_mass_reduction`), so only pixels outside the
+        target move. ``"relay"``: every source pixel a transport segment passes
+        through relays up to its own mass along it (see Notes).
+    average : {"all", "moving"}
+        Which pixels the face averages of Eq. 10 count: ``"all"`` (the paper)
+        or only pixels with a nonzero velocity, so a face half over stationary
+        pixels moves at the speed of its moving ones; each vertex then averages
+        over its adjacent faces that received a moving pixel.
 
     Notes
     -----
@@ -352,15 +386,37 @@ class Pixels(Strategy):
     received anything. A vertex none of whose faces covers a pixel centre
     (tiny or edge-on faces) gets zero velocity; a regularised integrator
     (Large Steps) carries it along with its neighbours.
+
+    *Relay plan.* If a segment of an optimal W1 plan carries mass w from
+    x_k to y_l and passes through the source pixel x_i (whose own mass a_i the
+    reduced plan keeps in place), sending x_k's mass to x_i's place and
+    x_i's mass on to y_l costs |x_k − x_i| + |x_i − y_l| = |x_k − y_l| (collinear
+    points): the plan stays optimal and x_i now moves along the segment. With
+    F_i the sum of w · (unit direction) over the segments through pixel i
+    (its own included), the relay velocity is F_i / max(|F_i|, a_i): as for any
+    plan, at most unit speed. It is the W1 subgradient that moves mass in
+    short steps through the overlap (a W1 plan close to W2, like the
+    monotone plan in 1D) instead of teleporting it across a stationary
+    interior. Collinearity is approximate on the pixel grid.
     """
 
     name: ClassVar[str] = "pixels"
-    p: ClassVar[int] = 1
     lift: str = DEFAULT_LIFT
     resolution: int | tuple[int, int] | None = 256
+    p: int = 1
+    plan: Literal["solver", "relay"] = "solver"
+    average: Literal["all", "moving"] = "all"
 
     def __post_init__(self):
         _check_lift(self.lift)
+        if self.p not in (1, 2):
+            raise ValueError(f"p must be 1 or 2, got {self.p!r}")
+        if self.plan not in PIXEL_PLANS:
+            raise ValueError(f"plan must be one of {PIXEL_PLANS}, got {self.plan!r}")
+        if self.plan == "relay" and self.p != 1:
+            raise ValueError("plan='relay' chooses among W1 plans; use it with p=1")
+        if self.average not in PIXEL_AVERAGES:
+            raise ValueError(f"average must be one of {PIXEL_AVERAGES}, got {self.average!r}")
 
     def _render_camera(self, camera: Camera) -> Camera:
         if self.resolution is None:
@@ -376,7 +432,16 @@ class Pixels(Strategy):
     def _scale(camera: Camera, render_cam: Camera) -> np.ndarray:
         return np.array([camera.width / render_cam.width, camera.height / render_cam.height])
 
-    def velocity(self, mesh: Mesh, camera: Camera, target, **options) -> VelocityEstimate:
+    def velocity(
+        self,
+        mesh: Mesh,
+        camera: Camera,
+        target,
+        *,
+        solver: str = "auto",
+        warm_start=None,
+        **transport_options,
+    ) -> VelocityEstimate:
         """As :meth:`Strategy.velocity`, with the target pooled to the rendering grid.
 
         When the source renders at an integer fraction 1/k of the camera's
@@ -385,16 +450,65 @@ class Pixels(Strategy):
         same grid and interior pixels of the overlap coincide exactly.
         """
         from otsil.distribution import coarsen_mask
+        from otsil.transport import transport
 
         t = Target.coerce(target)
         scale = self._scale(camera, self._render_camera(camera))
         k = int(round(scale[0]))
         if t.mask is not None and k > 1 and np.allclose(scale, k):
-            points, masses = coarsen_mask(t.mask, k)
-            t = Target(points, masses, t.mask)
-        return super().velocity(mesh, camera, t, **options)
+            t = Target(*coarsen_mask(t.mask, k), t.mask)
+        t0 = time.perf_counter()
+        frags = self._fragments(mesh, camera)
+        n = len(frags.positions)
+        masses = np.full(n, 1.0 / n)
+        lift = self._lift(mesh, frags) if self.average == "all" else None
+        t1 = time.perf_counter()
+        result = transport(
+            frags.positions,
+            masses,
+            t.points,
+            t.masses,
+            p=self.p,
+            solver=solver,
+            warm_start=warm_start,
+            return_plan=self.plan == "relay",
+            **transport_options,
+        )
+        t2 = time.perf_counter()
+        gradient = result.gradient
+        if self.plan == "relay":
+            if result.plan is None:
+                raise RuntimeError("plan='relay' needs the transport plan; raise plan_max_entries")
+            gradient = _relay_gradient(frags, masses, t.points, result.plan)
+        u = image_velocity(gradient, masses, self.p, self.lift)
+        if lift is None:
+            lift = self._lift(mesh, frags, np.any(gradient != 0, axis=1))
+        velocity = np.asarray(lift @ u.ravel()).reshape(-1, 3)
+        t3 = time.perf_counter()
+        return VelocityEstimate(
+            velocity=velocity,
+            cost=result.cost,
+            n_samples=n,
+            n_targets=len(t.points),
+            seconds={"sample": t1 - t0, "transport": t2 - t1, "lift": t3 - t2},
+            transport=result,
+            samples=Samples(frags.positions, masses, self.p, lift, self.lift),
+        )
 
     def sample(self, mesh: Mesh, camera: Camera) -> Samples:
+        """The silhouette's pixel centres and the lift of Eq. 10 counting every pixel.
+
+        With ``average="moving"`` the lift depends on the velocities, so
+        :meth:`velocity` builds it after the transport; this returns the
+        ``"all"`` lift.
+        """
+        frags = self._fragments(mesh, camera)
+        n = len(frags.positions)
+        return Samples(
+            frags.positions, np.full(n, 1.0 / n), self.p, self._lift(mesh, frags), self.lift
+        )
+
+    def _fragments(self, mesh: Mesh, camera: Camera) -> _PixelFragments:
         from otsil.raster import rasterize
 
         render_cam = self._render_camera(camera)
@@ -410,7 +524,8 @@ class Pixels(Strategy):
         centre = np.column_stack([pix % w + 0.5, pix // w + 0.5])
         # in the transport camera's pixel units: render_cam is a pure rescale of it, so the
         # same ray lands at centre * scale (exactly, for the power-of-two factors used)
-        positions = centre * self._scale(camera, render_cam)
+        scale = self._scale(camera, render_cam)
+        positions = centre * scale
 
         frag = raster.fragments
         sample_of_pixel = np.full(render_cam.width * render_cam.height, -1, dtype=np.int64)
@@ -421,10 +536,24 @@ class Pixels(Strategy):
         fcentre = np.column_stack([frag.pixel[keep] % w + 0.5, frag.pixel[keep] // w + 0.5])
         points = render_cam.unproject(fcentre, depth)
         blocks = backprojection_matrices(camera.jacobian(points), self.lift)
+        shape = (render_cam.height, render_cam.width)
+        return _PixelFragments(positions, sample_of_pixel, shape, scale, s, face, blocks)
 
-        n_v, n_f, n = mesh.n_vertices, mesh.n_faces, pix.size
+    @staticmethod
+    def _lift(mesh: Mesh, frags: _PixelFragments, active=None) -> LinearOperator:
+        """Eq. 10 as an operator: face means of their pixels, vertex means of covered faces.
+
+        ``active`` (bool per sample) restricts both means to the active pixels
+        and the faces that cover one (``average="moving"``); None counts all.
+        """
+        s, face, blocks = frags.sample, frags.face, frags.blocks
+        if active is not None:
+            keep = active[s]
+            s, face, blocks = s[keep], face[keep], blocks[keep]
+        n_v, n_f, n = mesh.n_vertices, mesh.n_faces, len(frags.positions)
         count = np.bincount(face, minlength=n_f)
-        to_faces = _sparse_blocks(blocks, face, s, 1.0 / count[face], (3 * n_f, 2 * n))
+        weight = 1.0 / count[face] if face.size else np.zeros(0)
+        to_faces = _sparse_blocks(blocks, face, s, weight, (3 * n_f, 2 * n))
         # vertex = mean over its covered faces: column (f, k) of a covered face f holds
         # component k of its three corners, each weighted by 1 / (covered faces there)
         covered = count > 0
@@ -438,8 +567,46 @@ class Pixels(Strategy):
         to_vertices = sp.csc_matrix(
             (data.ravel(), indices.ravel(), indptr), shape=(3 * n_v, 3 * n_f)
         )
-        lift: LinearOperator = aslinearoperator(to_vertices) @ aslinearoperator(to_faces)
-        return Samples(positions, np.full(n, 1.0 / n), self.p, lift, self.lift)
+        return aslinearoperator(to_vertices) @ aslinearoperator(to_faces)
+
+
+def _relay_gradient(
+    frags: _PixelFragments, masses: np.ndarray, y: np.ndarray, plan, step: float = 0.5
+) -> np.ndarray:
+    """The W1 gradient of the relay plan (see :class:`Pixels`): ``−aᵢ Fᵢ / max(|Fᵢ|, aᵢ)``.
+
+    Each plan entry (i, j, w) with xᵢ ≠ yⱼ is a segment; it is sampled every
+    ``step`` rendering pixels and adds ``w · (yⱼ − xᵢ)/|yⱼ − xᵢ|`` once to every
+    source pixel whose cell it visits (its start cell included).
+    """
+    x = frags.positions
+    P = sp.coo_matrix(plan)
+    i, j, w = P.row, P.col, P.data
+    d = y[j] - x[i]
+    length = np.hypot(d[:, 0], d[:, 1])
+    keep = (length > 0) & (w > 0)
+    i, d, length, w = i[keep], d[keep], length[keep], w[keep]
+    unit = d / length[:, None]
+    start = x[i] / frags.scale
+    dr = d / frags.scale  # segment in rendering pixels
+    steps = np.ceil(np.hypot(dr[:, 0], dr[:, 1]) / step).astype(np.int64) + 1
+    seg = np.repeat(np.arange(len(i)), steps)
+    k = np.arange(seg.size) - np.repeat(np.cumsum(steps) - steps, steps)
+    t = k / np.maximum(steps - 1, 1)[seg]
+    pts = start[seg] + t[:, None] * dr[seg]
+    h, wd = frags.shape
+    col, row = np.floor(pts[:, 0]).astype(np.int64), np.floor(pts[:, 1]).astype(np.int64)
+    inside = (col >= 0) & (col < wd) & (row >= 0) & (row < h)
+    seg, cell = seg[inside], row[inside] * wd + col[inside]
+    sample = frags.sample_of_pixel[cell]
+    on = sample >= 0
+    pair = np.unique(seg[on] * len(x) + sample[on])
+    seg, sample = pair // len(x), pair % len(x)
+    flux = np.zeros((len(x), 2))
+    for c in range(2):
+        flux[:, c] = np.bincount(sample, weights=w[seg] * unit[seg, c], minlength=len(x))
+    norm = np.maximum(np.hypot(flux[:, 0], flux[:, 1]), masses)
+    return -flux * (masses / norm)[:, None]
 
 
 def make_strategy(strategy: str | Strategy, **params) -> Strategy:

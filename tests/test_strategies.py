@@ -310,3 +310,121 @@ def test_pixels_at_a_coarser_grid_land_on_pooled_target_cells():
     assert est.n_targets == render.sum()
     assert est.cost == pytest.approx(0.0, abs=1e-12)
     np.testing.assert_allclose(est.velocity, 0.0, atol=1e-12)
+
+
+def _face_point(mesh, camera, f, pixel):
+    """The point of face f under a pixel centre: the pixel ray meets the face's plane."""
+    a, b, c = mesh.vertices[f]
+    n = np.cross(b - a, c - a)
+    far = camera.unproject(pixel[None], np.array([1.0]))[0]
+    ray = far - camera.eye
+    return camera.eye + ray * np.dot(a - camera.eye, n) / np.dot(ray, n)
+
+
+def test_pixel_moving_average_ignores_stationary_pixels():
+    mesh = two_layer_mesh()
+    camera = Camera.look_at((0.1, 0.2, 3), fov=40, resolution=20)
+    strategy = Pixels(resolution=None, average="moving")
+    frags = strategy._fragments(mesh, camera)
+    n = len(frags.positions)
+    rng = np.random.default_rng(5)
+    u = rng.normal(size=(n, 2))
+    # stationary pixels: the left half of the image (zero velocity)
+    u[frags.positions[:, 0] < 9.0] = 0.0
+    moving = np.any(u != 0, axis=1)
+    assert 0 < moving.sum() < n
+    uv, _ = camera.project(mesh.vertices)
+    # independent: per face, mean over covered *moving* pixels; vertices over such faces
+    face_vel = {}
+    for fi, f in enumerate(mesh.faces):
+        acc = [
+            np.linalg.pinv(
+                camera.jacobian(_face_point(mesh, camera, f, frags.positions[i])[None])[0]
+            )
+            @ u[i]
+            for i in range(n)
+            if moving[i] and _inside(uv[f], frags.positions[i])
+        ]
+        if acc:
+            face_vel[fi] = np.mean(acc, axis=0)
+    expected = np.zeros((mesh.n_vertices, 3))
+    for v in range(mesh.n_vertices):
+        adj = [fi for fi, f in enumerate(mesh.faces) if v in f and fi in face_vel]
+        if adj:
+            expected[v] = np.mean([face_vel[fi] for fi in adj], axis=0)
+    got = (strategy._lift(mesh, frags, moving) @ u.ravel()).reshape(-1, 3)
+    np.testing.assert_allclose(got, expected, rtol=1e-8, atol=1e-12)
+    # the paper's rule counts the stationary pixels too, so it moves the faces less
+    paper = (strategy._lift(mesh, frags) @ u.ravel()).reshape(-1, 3)
+    assert np.linalg.norm(paper) < np.linalg.norm(got)
+
+
+def _strip(cols, width):
+    """A one-row source 'silhouette' on a (1, width) grid, as the pixel strategy holds it."""
+    from otsil.strategies import _PixelFragments
+
+    cols = np.asarray(cols)
+    sample_of_pixel = np.full(width, -1, dtype=np.int64)
+    sample_of_pixel[cols] = np.arange(len(cols))
+    positions = np.column_stack([cols + 0.5, np.full(len(cols), 0.5)])
+    empty = np.zeros(0, np.int64)
+    return _PixelFragments(
+        positions, sample_of_pixel, (1, width), np.ones(2), empty, empty, np.zeros((0, 3, 2))
+    )
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    length=st.integers(1, 12),
+    start=st.integers(0, 6),
+    shift=st.integers(-15, 15).filter(lambda s: s != 0),
+)
+def test_relay_plan_is_the_monotone_plan_on_a_line(length, start, shift):
+    """Shifted pixel runs: the relay velocity equals the 1D monotone (shift) plan's."""
+    import ot
+
+    from otsil.strategies import _relay_gradient
+    from otsil.w1 import transport_w1
+
+    width = 40
+    src = np.arange(length) + start + 15
+    frags = _strip(src, width)
+    x = frags.positions
+    y = x + [shift, 0.0]
+    a = np.full(length, 1.0 / length)
+    res = transport_w1(x, a, y, a)
+    got = _relay_gradient(frags, a, y, res.plan)
+    # independent: POT's 1D monotone plan, gradient Σ_j P_ij sign(x_i − y_j)
+    plan = ot.emd_1d(x[:, 0], y[:, 0], a, a, metric="euclidean")
+    expected = np.zeros_like(x)
+    expected[:, 0] = (plan * np.sign(x[:, 0][:, None] - y[:, 0][None])).sum(axis=1)
+    np.testing.assert_allclose(got, expected, atol=1e-12)
+    # the solver's own plan keeps the overlap in place: only the excess moves
+    moving = np.any(res.gradient != 0, axis=1)
+    assert moving.sum() == min(length, abs(shift))
+
+
+def test_relay_caps_the_relayed_mass_at_the_pixel_mass():
+    from otsil.strategies import _relay_gradient
+
+    # two segments of mass 1/4 each pass through pixel 1 and pixel 2: each relays 1/4
+    frags = _strip([0, 1, 2, 3], 8)
+    y = np.array([[4.5, 0.5], [5.5, 0.5]])
+    a = np.full(4, 0.25)
+    plan = np.array([[0.25, 0], [0, 0.25], [0, 0], [0, 0]])  # 0 → 4, 1 → 5; 2, 3 stay
+    got = _relay_gradient(frags, a, y, plan)
+    # flux: cell 0 carries 1/4, cells 1–3 carry 1/2; speed min(1, flux / a) along +x
+    np.testing.assert_allclose(got, [[-0.25, 0]] * 4, atol=1e-15)
+    half = _relay_gradient(frags, np.full(4, 0.5), y, plan)  # heavier pixels: not capped
+    np.testing.assert_allclose(half[:, 0], [-0.25, -0.5, -0.5, -0.5], atol=1e-15)
+
+
+def test_pixel_options_are_checked():
+    with pytest.raises(ValueError, match="p must be 1 or 2"):
+        Pixels(p=3)
+    with pytest.raises(ValueError, match="plan must be"):
+        Pixels(plan="nearest")
+    with pytest.raises(ValueError, match="use it with p=1"):
+        Pixels(p=2, plan="relay")
+    with pytest.raises(ValueError, match="average must be"):
+        Pixels(average="some")
