@@ -292,9 +292,21 @@ def displacement(shape: tuple[int, int], inverse_map: InverseMap) -> np.ndarray:
 
 
 def rotate_region(
-    mask, pivot, angle_deg: float, radius: float, falloff: float | None = None
+    mask,
+    pivot,
+    angle_deg: float,
+    radius: float,
+    falloff: float | None = None,
+    *,
+    region=None,
 ) -> np.ndarray:
     """Rotate the part of a silhouette near ``pivot``, fading smoothly to no change.
+
+    With ``region``, only the foreground inside ``region`` turns (a limb cut
+    from the body, as in an image editor); the rest of the silhouette stays
+    as it was and the turned part is laid over it. Put the pivot where the
+    part joins the rest (a shoulder): the turn is small there, so the seam
+    stays closed.
 
     Parameters
     ----------
@@ -308,6 +320,8 @@ def rotate_region(
         Pixels within ``radius`` of the pivot turn by the full angle.
     falloff : float, optional
         The angle fades to zero over this many more pixels (default ``radius / 2``).
+    region : ndarray (H, W) bool, optional
+        The pixels of the part to turn (default: all of them).
 
     Returns
     -------
@@ -326,7 +340,15 @@ def rotate_region(
     if c.shape != (2,):
         raise ValueError(f"pivot must be an (x, y) pair, got {pivot!r}")
     _check_inside(c[None], (h, w), "pivot")
-    return apply_inverse_map(m, rotation_map(c, angle_deg, radius, falloff))
+    inverse = rotation_map(c, angle_deg, radius, falloff)
+    if region is None:
+        return apply_inverse_map(m, inverse)
+    part = check_mask(region, "region")
+    if part.shape != m.shape:
+        raise ValueError(f"region has shape {part.shape}, the mask {m.shape}; give one per pixel")
+    if not (m & part).any():
+        raise ValueError("region holds no foreground pixel of the mask; nothing to rotate")
+    return apply_inverse_map(m & part, inverse) | (m & ~part)
 
 
 def warp_points(mask, src_points, dst_points, method: str = "mls-rigid") -> np.ndarray:

@@ -100,6 +100,25 @@ def test_the_full_region_rotates_rigidly_like_skimage():
     assert np.count_nonzero(out ^ ref) <= 0.005 * m.sum()
 
 
+def test_a_region_turns_alone_and_the_rest_stays():
+    shape = (120, 160)
+    body = disc(shape, (110, 60), 30)
+    arm = bar(shape, (55, 60), 60, 10) & ~body
+    region = np.zeros(shape, bool)
+    region[:, :80] = True  # left of the body's edge: the arm only
+    out = rotate_region(body | arm, (80, 60), -40.0, radius=70, falloff=10, region=region)
+    assert np.all(out[body])  # the body is kept whole
+    assert np.array_equal(out[:, 90:], (body | arm)[:, 90:])
+    moved = label(out & region & ~body)
+    (part,) = [r for r in regionprops(moved) if r.area > 100]
+    turn = (np.rad2deg(part.orientation - np.pi / 2) + 90) % 180 - 90
+    assert abs(turn - -40.0) < 2.0
+    with pytest.raises(ValueError, match="no foreground"):
+        rotate_region(body | arm, (80, 60), 10, 20, region=np.zeros(shape, bool))
+    with pytest.raises(ValueError, match="shape"):
+        rotate_region(body | arm, (80, 60), 10, 20, region=np.ones((3, 3), bool))
+
+
 @pytest.mark.parametrize("method", WARP_METHODS)
 def test_the_warp_moves_a_marker_at_a_control_point_to_its_destination(method):
     shape = (100, 120)
