@@ -337,7 +337,12 @@ def count_self_intersections(mesh: Mesh) -> int:
 # --------------------------------------------------------------------------- the summary
 
 
-def mesh_quality(start: Mesh, final: Mesh, collapse_threshold: float = 0.1) -> MeshQuality:
+def mesh_quality(
+    start: Mesh,
+    final: Mesh,
+    collapse_threshold: float = 0.1,
+    start_self_intersections: int | None = None,
+) -> MeshQuality:
     """All structural measures of ``final`` against ``start`` (same faces).
 
     Parameters
@@ -347,6 +352,9 @@ def mesh_quality(start: Mesh, final: Mesh, collapse_threshold: float = 0.1) -> M
         ``result.mesh`` of a :class:`otsil.morph.MorphResult`).
     collapse_threshold : float
         Area fraction below which a face counts as collapsed.
+    start_self_intersections : int, optional
+        The start mesh's count, if already known (it is computed otherwise);
+        saves the work when measuring many meshes against one start.
 
     Returns
     -------
@@ -372,7 +380,11 @@ def mesh_quality(start: Mesh, final: Mesh, collapse_threshold: float = 0.1) -> M
         edge_ratio_p50=float(p50),
         edge_ratio_p95=float(p95),
         self_intersections=count_self_intersections(final),
-        start_self_intersections=count_self_intersections(start),
+        start_self_intersections=(
+            count_self_intersections(start)
+            if start_self_intersections is None
+            else int(start_self_intersections)
+        ),
         volume_ratio=float(v1 / v0) if v0 != 0 else float("nan"),
         closed=is_closed(start.faces),
     )

@@ -33,7 +33,7 @@ import numpy as np
 from otsil.io import atomic_path
 from otsil.mesh import Mesh
 from otsil.morph import MorphResult, morph
-from otsil.quality import MeshQuality, mesh_quality
+from otsil.quality import MeshQuality, count_self_intersections, mesh_quality
 
 __all__ = [
     "Run",
@@ -254,8 +254,14 @@ def quality_at(run: Run, iterations: Iterable[int] | None = None) -> list[dict[s
     res = run.result
     its = sorted(res.snapshots) if iterations is None else [i for i in iterations]
     start = res.mesh_at(0)
+    known = run.quality.start_self_intersections if run.quality is not None else None
+    known = count_self_intersections(start) if known is None else known
     return [
-        {"method": run.label, "iteration": int(i), **mesh_quality(start, res.mesh_at(i)).row()}
+        {
+            "method": run.label,
+            "iteration": int(i),
+            **mesh_quality(start, res.mesh_at(i), start_self_intersections=known).row(),
+        }
         for i in its
         if i in res.snapshots
     ]
