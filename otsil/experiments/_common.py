@@ -359,8 +359,39 @@ def write_filmstrips(
     return paths
 
 
+def _git_state() -> dict[str, Any]:
+    """HEAD commit of the checkout holding otsil and the package files modified since (if any)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "otsil"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    return {"git_head": head.strip(), "modified": [ln[3:] for ln in dirty.splitlines()]}
+
+
 def machine() -> dict[str, Any]:
-    """Where a run happened: CPU model, core count, load average, Python and numpy versions."""
+    """Where a run happened: CPU, cores, load, Python and numpy versions, git commit of the code.
+
+    ``modified`` lists package files that differ from that commit (others'
+    work in progress in a shared tree), so a table says exactly what ran.
+    """
     cpu = platform.processor()
     try:
         with open("/proc/cpuinfo") as fh:
@@ -374,4 +405,5 @@ def machine() -> dict[str, Any]:
         "load_average": list(load),
         "python": platform.python_version(),
         "numpy": np.__version__,
+        **_git_state(),
     }
