@@ -7,6 +7,7 @@ in one line on stderr and exit status 2; tracebacks are for bugs only.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -113,6 +114,149 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _numbers(text: str, count: tuple[int, ...], what: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in count or not all(map(math.isfinite, values)):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    return values
+
+
+def _rotate_spec(text: str) -> list[float]:
+    return _numbers(text, (4, 5), "PX,PY,ANGLE,RADIUS[,FALLOFF] (pixels, degrees)")
+
+
+def _warp_spec(text: str) -> tuple[list[list[float]], list[list[float]]]:
+    src, dst = [], []
+    for pair in filter(None, (p.strip() for p in text.split(";"))):
+        if pair.count(":") != 1:
+            raise argparse.ArgumentTypeError(
+                f"expected 'x1,y1:x2,y2;...' (source:destination pairs), got {pair!r}"
+            )
+        a, b = pair.split(":")
+        src.append(_numbers(a, (2,), "a point x,y"))
+        dst.append(_numbers(b, (2,), "a point x,y"))
+    if not src:
+        raise argparse.ArgumentTypeError("--warp needs at least one pair 'x1,y1:x2,y2'")
+    return src, dst
+
+
+def _box_spec(text: str) -> list[float]:
+    box = _numbers(text, (4,), "X0,Y0,X1,Y1 (pixels)")
+    if not (box[0] < box[2] and box[1] < box[3]):
+        raise argparse.ArgumentTypeError(f"expected X0 < X1 and Y0 < Y1, got {text!r}")
+    return box
+
+
+def _box_region(shape, box):
+    import numpy as np
+
+    x0, y0, x1, y1 = box
+    x, y = np.arange(shape[1]) + 0.5, np.arange(shape[0]) + 0.5  # pixel centres
+    return ((y0 <= y) & (y <= y1))[:, None] & ((x0 <= x) & (x <= x1))[None, :]
+
+
+def cmd_edit_mask(args: argparse.Namespace) -> int:
+    from otsil.edit import rotate_region, warp_points
+    from otsil.io import read_mask, write_mask
+
+    if Path(args.out).resolve() == Path(args.input).resolve():
+        raise ValueError("--out is the input image; write the edit to a new file")
+    if Path(args.out).exists() and not args.force:
+        raise ValueError(f"{args.out} already exists; pass --force to replace it")
+    mask = read_mask(args.input)
+    if args.box is not None and args.rotate is None:
+        raise ValueError("--box selects the part that --rotate turns; give --rotate too")
+    if args.rotate is not None:
+        px, py, angle, radius, *rest = args.rotate
+        region = None if args.box is None else _box_region(mask.shape, args.box)
+        falloff = rest[0] if rest else None
+        edited = rotate_region(mask, (px, py), angle, radius, falloff, region=region)
+    else:
+        edited = warp_points(mask, *args.warp, method=args.method)
+    write_mask(args.out, edited, overwrite=args.force)
+    changed = int((edited ^ mask).sum())
+    print(f"wrote {args.out} ({changed} pixels changed, {int(edited.sum())} foreground)")
+    return 0
+
+
+def _animation_frame(mesh, camera, target, resolution: int):
+    """Shaded mesh with the edited silhouette's outline in red, (H, W, 3) uint8."""
+    import numpy as np
+    from skimage.transform import resize
+
+    from otsil.render import overlay_outline, shade
+
+    cam = camera.with_resolution(resolution)
+    img = shade(mesh, cam)
+    outline = resize(target.astype(float), img.shape[:2], order=1, anti_aliasing=True) > 0.5
+    img = overlay_outline(img, outline, width=max(1, resolution // 256))
+    return (np.clip(img, 0, 1) * 255).astype(np.uint8)
+
+
+def cmd_animate(args: argparse.Namespace) -> int:
+    import imageio.v3 as iio
+
+    from otsil.camera import Camera
+    from otsil.io import atomic_path, read_mask, save_mesh
+    from otsil.metrics import check_mask
+    from otsil.morph import morph
+    from otsil.report import write_history
+
+    from otsil.integrators import INTEGRATORS
+    from otsil.strategies import make_strategy
+
+    target = check_mask(read_mask(args.edited), "edited mask")
+    out = Path(args.out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.force:
+        raise ValueError(f"output folder {out} exists and is not empty; pass --force or pick --out")
+    source = _load_source(args.mesh, not args.no_normalize)
+    make_strategy(args.strategy)  # refuse a bad name before anything is written
+    if args.integrator not in INTEGRATORS:
+        raise ValueError(
+            f"unknown integrator {args.integrator!r}; choose one of {', '.join(INTEGRATORS)}"
+        )
+    (out / "frames").mkdir(parents=True, exist_ok=True)
+    h, w = target.shape
+    camera = Camera.default((w, h), view=args.view)
+    frames: list = []
+
+    def write_frame(iteration: int, mesh) -> None:  # as we go: an interruption keeps them
+        if iteration % args.save_every == 0:
+            frames.append(_animation_frame(mesh, camera, target, args.frame_res))
+            with atomic_path(out / "frames" / f"frame_{iteration:04d}.png", True) as tmp:
+                iio.imwrite(tmp, frames[-1])
+
+    write_frame(0, source)
+    result = morph(
+        source,
+        target,
+        camera,
+        strategy=args.strategy,
+        integrator=args.integrator,
+        iterations=args.iters,
+        normalize=False,
+        save=args.save_every,
+        callback=lambda record, mesh: write_frame(record.iteration, mesh),
+        progress=not args.quiet,
+    )
+    save_mesh(result.mesh, out / "final.obj", overwrite=True)
+    write_history(result, out)
+    with atomic_path(out / "animation.gif", overwrite=True) as tmp:
+        iio.imwrite(tmp, frames, extension=".gif", duration=1000 / args.fps, loop=0)
+    first, last = result.history[0], result.history[-1]
+    print(
+        f"IoU to the edit {first.iou:.4f} -> {last.iou:.4f} after {last.iteration} iterations "
+        f"({result.stopped}); {len(frames)} frames and animation.gif in {out}"
+    )
+    if result.stopped == "nan":
+        print(f"otsil: error: {result.message}; the last good mesh is saved", file=sys.stderr)
+        return 1
+    return 130 if result.stopped == "interrupted" else 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from otsil.demo import run_demo
 
@@ -175,6 +319,59 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="a reduced version (about a minute)")
     p.add_argument("--force", action="store_true", help="write into an existing output folder")
     p.set_defaults(run=cmd_experiment)
+
+    p = sub.add_parser("edit-mask", help="edit a silhouette image: rotate a region or warp points")
+    p.add_argument("input", help="the silhouette to edit (PNG, e.g. from otsil render)")
+    p.add_argument("--out", required=True, help="the edited silhouette (PNG)")
+    how = p.add_mutually_exclusive_group(required=True)
+    how.add_argument(
+        "--rotate",
+        type=_rotate_spec,
+        metavar="PX,PY,ANGLE,RADIUS[,FALLOFF]",
+        help="rotate what lies within RADIUS pixels of (PX, PY) by ANGLE degrees "
+        "(counter-clockwise on screen), fading to no rotation over FALLOFF more pixels "
+        "(default RADIUS/2); x right, y down, pixel units",
+    )
+    how.add_argument(
+        "--warp",
+        type=_warp_spec,
+        metavar="'x1,y1:x2,y2;...'",
+        help="move each source point to its destination; a pair with equal points pins the image",
+    )
+    p.add_argument(
+        "--box",
+        type=_box_spec,
+        metavar="X0,Y0,X1,Y1",
+        help="with --rotate: turn only the part inside this box (a limb), keep the rest",
+    )
+    p.add_argument(
+        "--method",
+        default="mls-rigid",
+        help="warp method: mls-rigid, mls-similarity, mls-affine or piecewise-affine",
+    )
+    p.add_argument("--force", action="store_true", help="overwrite an existing output file")
+    p.set_defaults(run=cmd_edit_mask)
+
+    p = sub.add_parser("animate", help="morph MESH to an edited silhouette: frames and a GIF")
+    p.add_argument("mesh", help="the mesh whose silhouette was edited (file or registry name)")
+    p.add_argument("edited", help="the edited silhouette (PNG; its size sets the resolution)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--iters", type=_positive_int, default=100, help="iterations")
+    p.add_argument("--strategy", default="pixels", help="pixels (default), vertices, centroids")
+    p.add_argument("--integrator", default="largesteps", help="largesteps, adam or gd")
+    p.add_argument(
+        "--view",
+        default="front",
+        choices=["front", "back", "left", "right", "top", "bottom"],
+        help="the camera the silhouette was rendered with (otsil render --view)",
+    )
+    p.add_argument("--save-every", type=_positive_int, default=2, help="a frame every k iterations")
+    p.add_argument("--fps", type=_positive_int, default=12, help="GIF frames per second")
+    p.add_argument("--frame-res", type=_positive_int, default=256, help="frame size in pixels")
+    p.add_argument("--no-normalize", action="store_true", help="use the mesh as stored")
+    p.add_argument("--force", action="store_true", help="write into an existing output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=cmd_animate)
 
     p = sub.add_parser("demo", help="run the main job on built-in shapes, offline")
     p.add_argument("--out", default="otsil-demo", help="output folder (default: otsil-demo)")
