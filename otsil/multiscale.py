@@ -10,7 +10,11 @@ keeps only the children of the pairs the coarser plan kept, truncated to
 plan weights within ``exp(−truncate)`` of their row's or column's largest (a
 block-sparse kernel, GeomLoss-style), so the work at the finest level is
 proportional to the number of points times a few dozen neighbours.
-Potentials are carried to a finer level by their first-order Taylor
+At the final ε the target may stay on a grid of cells no larger than twice
+the blur (``target_cell``) while the source goes down to its points: the
+cost to a binned target is the binned cost plus the cells' variance, so
+nothing is lost but a little extra blur, and the finest, most expensive
+level is avoided. Potentials are carried to a finer level by their first-order Taylor
 expansion around the coarse cell (the slope is the coarse plan's gradient)
 followed by one exact symmetric c-transform on the fine kernel.
 
@@ -241,9 +245,13 @@ class _Support:
         return sp.csr_matrix((s, self.indices, self.indptr), shape=self.shape)
 
     def select(self, keep: np.ndarray) -> _Support:
-        cs = np.concatenate([[0], np.cumsum(keep)])
+        idx = np.flatnonzero(keep)  # then ``take``: much faster than boolean indexing
         return _Support(
-            cs[self.indptr], self.indices[keep], self.rows[keep], self.cost[keep], self.shape
+            np.searchsorted(idx, self.indptr),
+            self.indices.take(idx),
+            self.rows.take(idx),
+            self.cost.take(idx),
+            self.shape,
         )
 
 
@@ -322,6 +330,38 @@ def _refine(sup, f, g, src_c, tgt_c, src, tgt, p, eps_c, eps, truncate):
     return fine.select(keep), fbar + df, gbar + dg
 
 
+def _refine_source(sup, f, g, src_c, tgt_c, src, p, eps_c, eps, truncate):
+    """Carry the source side one level down, the target level staying as it is.
+
+    Each fine source point takes its parent's partners (pruned to those within
+    ``exp(−truncate)`` of its best, as the coarse plan kept them), its potential
+    the parent's Taylor expansion followed by one exact c-transform.
+    """
+    kern = sup.kernel(f, g, eps_c)
+    keep = _keep(sup, kern.data, src_c.a, tgt_c.a, truncate)
+    if not keep.all():
+        sup = sup.select(keep)
+        kern = sp.csr_matrix((kern.data[keep], sup.indices, sup.indptr), shape=sup.shape)
+    sx, _ = _slopes(sup, kern, src_c.x, tgt_c.x, src_c.a, tgt_c.a, p)
+    # the children's partners lie within the parent's at the new ε, with a margin for their
+    # offsets from the parent (a narrower set than the parent's own at eps_c)
+    near = _keep(sup, sup.kernel(f, g, eps).data, src_c.a, tgt_c.a, _MID_MARGIN * truncate)
+    if not near.all():
+        sup = sup.select(near)
+    scnt = np.diff(src_c.child_ptr)
+    spar = np.repeat(np.arange(len(scnt)), scnt)
+    fbar = f[spar] + np.einsum("ij,ij->i", sx[spar], src.x - src_c.x[spar])
+    n = len(spar)
+    rlen = np.diff(sup.indptr)[spar]
+    rows = np.repeat(np.arange(n), rlen)
+    cols = sup.indices[_ragged_arange(sup.indptr[spar], rlen)]
+    fine = _Support(np.concatenate([[0], np.cumsum(rlen)]), cols, rows, None, (n, sup.shape[1]))
+    fine.cost = _cost(src.x, tgt_c.x, rows, cols, p)
+    kern = fine.kernel(fbar, g, eps)
+    fbar -= eps * _log_safe(kern @ tgt_c.a)
+    return fine.select(_keep(fine, kern.data, src.a, tgt_c.a, _MID_MARGIN * truncate)), fbar, g
+
+
 def _keep(sup: _Support, kdata, a, b, truncate: float) -> np.ndarray:
     """Pairs whose plan weight is within exp(−truncate) of their row's or column's largest.
 
@@ -368,6 +408,7 @@ def solve_multiscale(
     inner_tol: float = 3e-3,
     inner_iter: int = 300,
     omega: float = 1.6,
+    target_cell: float | None = None,
     warm_start: MultiscaleState | None = None,
     return_plan: bool = True,
 ) -> TransportResult:
@@ -408,6 +449,18 @@ def solve_multiscale(
     omega : float
         Over-relaxation of the target scaling, in [1, 2) (1: plain Sinkhorn); it
         drops to 1 at a level as soon as the error grows.
+    target_cell : float, optional
+        At the final ε (p = 2) the target stays binned on its coarsest grid level
+        with cells of at most this size in pixels, and only the source goes down
+        to its points; default ``2·blur`` (so 2 px cells at the default 1 px
+        blur; blurs of 0.5 px or less use the target's points). 0 never bins.
+        The returned plan splits each cell's share among the cell's points in
+        proportion to their masses: a coupling of the given points with the
+        same barycentres and gradient, whose cost (reported, exact for that
+        plan) is the binned cost plus the cells' variance, an upper bound that
+        the binning raises by at most ``Σ_j b_j |y_j − ŷ_cell(j)|²`` (≤ h²/2).
+        Measured on the benchmarks: about half the time, cost within 0.1% and
+        smoothed-gradient cosine ≥ 0.9999 of the unbinned solve.
     warm_start : MultiscaleState, optional
         ``result.state`` of a previous solve. When it was solved against the same
         target (positions and masses) with the same ``cell``, the target's pyramid
@@ -464,9 +517,18 @@ def solve_multiscale(
     f = np.zeros(len(src.levels[top].x))
     g = np.zeros(len(tgt.levels[top].x))
     schedule = [s**p for s in _schedule(diameter, blur, scaling, cell / coarsening)]
+    # at the final ε the target stays on its coarsest grid with cells ≤ target_cell (p = 2
+    # only: the cost to a binned target splits exactly into the binned cost and the cells'
+    # variance) and only the source goes down to its points
+    t_cell = 2.0 * blur if target_cell is None else target_cell
+    t_last = sum(1 for h in sizes if h <= t_cell) if p == 2 else 0
     for k, eps in enumerate(schedule):
         last = k == len(schedule) - 1
-        want = 0 if last else sum(1 for h in sizes if h <= coarsening * eps ** (1 / p))
+        want = (
+            min(t_last, level)
+            if last
+            else sum(1 for h in sizes if h <= coarsening * eps ** (1 / p))
+        )
         while level > want:
             sup, f, g = _refine(
                 sup,
@@ -483,7 +545,23 @@ def solve_multiscale(
             )
             level -= 1
             eps_prev = eps
-        sa, sb = src.levels[level].a, tgt.levels[level].a
+        s_level = level
+        while last and s_level > 0:
+            sup, f, g = _refine_source(
+                sup,
+                f,
+                g,
+                src.levels[s_level],
+                tgt.levels[level],
+                src.levels[s_level - 1],
+                p,
+                eps_prev,
+                eps,
+                truncate,
+            )
+            s_level -= 1
+            eps_prev = eps
+        sa, sb = src.levels[s_level].a, tgt.levels[level].a
         lu, lv, data, err, it = _sinkhorn(
             sup,
             sup.kernel(f, g, eps).data,
@@ -498,7 +576,22 @@ def solve_multiscale(
         iters += it + 1
         eps_prev = eps
     return _finish(
-        sup, data, err, iters, src, target, g_levels, x, y, b, p, tol, eps_final, return_plan, t0
+        sup,
+        data,
+        err,
+        iters,
+        src,
+        target,
+        level,
+        g_levels,
+        x,
+        y,
+        b,
+        p,
+        tol,
+        eps_final,
+        return_plan,
+        t0,
     )
 
 
@@ -518,15 +611,40 @@ def _build_target(y, b, cell, lo, hi, diameter, dense_size) -> _Target:
     return _Target(_pyramid(y, b, sizes, np.floor(y.min(0))), sizes, cell)
 
 
-def _finish(sup, data, err, iters, src, target, g_levels, x, y, b, p, tol, eps, return_plan, t0):
-    """Cost, gradient, barycentres and plan in the caller's order."""
+def _descendants(pyramid: _Pyramid, level: int) -> np.ndarray:
+    """(n + 1,) pointer: the points under cell k of ``level`` are ``[ptr[k], ptr[k+1])``."""
+    ptr = np.arange(len(pyramid.levels[level].x) + 1)
+    for lv in range(level, 0, -1):
+        ptr = pyramid.levels[lv].child_ptr[ptr]
+    return ptr
+
+
+def _finish(
+    sup, data, err, iters, src, target, t_level, g_levels, x, y, b, p, tol, eps, return_plan, t0
+):
+    """Cost, gradient, barycentres and plan in the caller's order.
+
+    With the target binned (``t_level > 0``) the plan is split within each
+    cell in proportion to its points' masses: a coupling of the points with
+    the same barycentres and gradient, whose cost is the binned plan's cost
+    plus the cells' mass-weighted variance.
+    """
     tgt = target.pyramid
     xs, a_int = src.levels[0].x, src.levels[0].a
-    ys = tgt.levels[0].x
+    ys = tgt.levels[t_level].x
     plan = sp.csr_matrix((data, sup.indices, sup.indptr), shape=sup.shape)
     py = np.column_stack([plan @ np.ascontiguousarray(ys[:, k]) for k in range(2)])
     mass = np.add.reduceat(data, sup.indptr[:-1])
     cost = float(data @ sup.cost)
+    ptr = _descendants(tgt, t_level) if t_level else None
+    if ptr is not None:
+        cell = np.repeat(np.arange(len(ys)), np.diff(ptr))
+        dev = tgt.levels[0].x - ys[cell]
+        spread = np.bincount(
+            cell, weights=tgt.levels[0].a * np.einsum("ij,ij->i", dev, dev), minlength=len(ys)
+        )
+        got = np.bincount(sup.indices, weights=data, minlength=len(ys))  # the plan's column sums
+        cost += float((got * _inverse(tgt.levels[t_level].a)) @ spread)
     if p == 2:
         grad = 2.0 * (a_int[:, None] * xs - py)
     else:
@@ -546,7 +664,16 @@ def _finish(sup, data, err, iters, src, target, g_levels, x, y, b, p, tol, eps, 
     if return_plan:
         inv = np.empty_like(perm)
         inv[perm] = np.arange(len(perm))
-        full = sp.csr_matrix((data, tgt.perm[sup.indices], sup.indptr), shape=sup.shape)[inv]
+        indptr, cols = sup.indptr, sup.indices
+        if ptr is not None:  # split each cell's share among its points
+            lens = np.diff(ptr)[cols]
+            cl = np.concatenate([[0], np.cumsum(lens)])
+            indptr = cl[indptr]
+            cols_c = cols
+            cols = _ragged_arange(ptr[cols_c], lens)
+            data = np.repeat(data / tgt.levels[t_level].a[cols_c], lens) * tgt.levels[0].a[cols]
+        shape = (sup.shape[0], len(y))
+        full = sp.csr_matrix((data, tgt.perm[cols], indptr), shape=shape)[inv]
     state = MultiscaleState(y=y, b=b, p=p, eps=eps, target=target, g_levels=g_levels)
     return TransportResult(
         cost=cost,

@@ -201,3 +201,19 @@ def test_coarse_centroids_rounding_below_the_grid_origin():
     assert np.all(c < 504.0)  # the premise: the centroid really is below the origin
     levels = _pyramid(x, a, [2.0, 4.0], np.floor(x.min(0)))
     assert levels is not None
+
+
+def test_binned_target_is_a_coupling_close_to_the_unbinned_solve(overlap_problem):
+    """The final-ε target binning (default at blur 1) against the solve that refines to points."""
+    x, y, res = overlap_problem
+    binned = solve_multiscale(x, None, y, None, blur=1.0)
+    points = solve_multiscale(x, None, y, None, blur=1.0, target_cell=0)
+    assert binned.plan.shape == points.plan.shape == (len(x), len(y))
+    # a coupling of the points themselves: exact rows, columns within the reported error
+    np.testing.assert_allclose(np.asarray(binned.plan.sum(axis=1)).ravel(), 1 / len(x), rtol=1e-9)
+    cols = np.asarray(binned.plan.sum(axis=0)).ravel()
+    assert np.abs(cols - 1 / len(y)).sum() == pytest.approx(binned.error, rel=1e-6)
+    # binning adds blur, so it costs a little more, by no more than the cells' variance (2 px)
+    assert points.cost < binned.cost < points.cost + 0.5
+    cos = _cos(_smoothed_field(x, binned.gradient, res), _smoothed_field(x, points.gradient, res))
+    assert cos > 0.999
