@@ -16,6 +16,9 @@ from pathlib import Path
 __all__ = ["main"]
 
 USER_ERRORS = (ValueError, TypeError, OSError)
+#: Large Steps step size of ``otsil animate``: an edit moves a part a little, and the library
+#: default (0.3, for metamorphoses) makes the pixel strategy overshoot (docs/results/animation.md).
+ANIMATE_LR = 0.01
 
 
 class _Parser(argparse.ArgumentParser):
@@ -200,12 +203,11 @@ def cmd_animate(args: argparse.Namespace) -> int:
     import imageio.v3 as iio
 
     from otsil.camera import Camera
+    from otsil.integrators import INTEGRATORS
     from otsil.io import atomic_path, read_mask, save_mesh
     from otsil.metrics import check_mask
     from otsil.morph import morph
     from otsil.report import write_history
-
-    from otsil.integrators import INTEGRATORS
     from otsil.strategies import make_strategy
 
     target = check_mask(read_mask(args.edited), "edited mask")
@@ -230,6 +232,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
                 iio.imwrite(tmp, frames[-1])
 
     write_frame(0, source)
+    lr = args.lr if args.lr is not None or args.integrator != "largesteps" else ANIMATE_LR
     result = morph(
         source,
         target,
@@ -239,6 +242,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
         iterations=args.iters,
         normalize=False,
         save=args.save_every,
+        integrator_options=None if lr is None else {"lr": lr},
         callback=lambda record, mesh: write_frame(record.iteration, mesh),
         progress=not args.quiet,
     )
@@ -359,6 +363,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iters", type=_positive_int, default=100, help="iterations")
     p.add_argument("--strategy", default="pixels", help="pixels (default), vertices, centroids")
     p.add_argument("--integrator", default="largesteps", help="largesteps, adam or gd")
+    p.add_argument(
+        "--lr",
+        type=float,
+        default=None,
+        help=f"step size (default {ANIMATE_LR} for largesteps, the integrator's own otherwise)",
+    )
     p.add_argument(
         "--view",
         default="front",
