@@ -48,6 +48,7 @@ __all__ = [
     "write_table",
     "write_json",
     "plot_runs",
+    "markdown_table",
     "write_filmstrips",
     "machine",
     "CHECKPOINTS",
@@ -313,6 +314,36 @@ def write_table(
         w.writerows([{k: _jsonable(r.get(k)) for k in fields} for r in rows])
     json_path = write_json({"rows": list(rows), **dict(extra or {})}, out / f"{name}.json")
     return json_path, csv_path
+
+
+def markdown_table(
+    rows: Sequence[Mapping[str, Any]], columns: Sequence[str], digits: int = 3
+) -> str:
+    """A GitHub-flavoured Markdown table of ``columns`` of ``rows`` (for results fragments).
+
+    Floats are shown with ``digits`` significant digits, None and NaN as ``–``.
+
+    Examples
+    --------
+    >>> print(markdown_table([{"a": 1, "b": 0.123456}, {"a": 2, "b": None}], ["a", "b"]))
+    | a | b |
+    |---|---|
+    | 1 | 0.123 |
+    | 2 | – |
+    """
+
+    def fmt(v) -> str:
+        if v is None or (isinstance(v, float) and not math.isfinite(v)):
+            return "–"
+        if isinstance(v, bool):
+            return "yes" if v else "no"
+        if isinstance(v, float):
+            return f"{v:.{digits}g}"
+        return str(v)
+
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(fmt(r.get(c)) for c in columns) + " |" for r in rows]
+    return "\n".join(lines)
 
 
 def plot_runs(
