@@ -409,6 +409,8 @@ def solve_multiscale(
     inner_iter: int = 300,
     omega: float = 1.6,
     target_cell: float | None = None,
+    relative_blur: float = 0.0,
+    source_cell: float = 0.0,
     warm_start: MultiscaleState | None = None,
     return_plan: bool = True,
 ) -> TransportResult:
@@ -461,6 +463,17 @@ def solve_multiscale(
         the binning raises by at most ``Σ_j b_j |y_j − ŷ_cell(j)|²`` (≤ h²/2).
         Measured on the benchmarks: about half the time, cost within 0.1% and
         smoothed-gradient cosine ≥ 0.9999 of the unbinned solve.
+    relative_blur : float
+        Stop the ε-scaling early, at the first blur ``σ ≤ relative_blur · W̃``
+        where ``W̃`` is the W_p of the latest level's plan (0, the default:
+        always go down to ``blur``). Mass that travels far needs no fine blur:
+        the entropic bias relative to the cost is about (σ/W)². The ε used is
+        reported as ``epsilon``.
+    source_cell : float
+        As ``target_cell`` for the source, default 0 (the source's points); at
+        most the target's cell. For dense sources such as pixel sets: each
+        point then gets its cell's barycentre, a coupling of the points whose
+        cost adds the source cells' variance.
     warm_start : MultiscaleState, optional
         ``result.state`` of a previous solve. When it was solved against the same
         target (positions and masses) with the same ``cell``, the target's pyramid
@@ -501,7 +514,6 @@ def solve_multiscale(
         )
     x, a = check_distribution(x, a, "source")
     y, b = check_distribution(y, b, "target")
-    eps_final = float(blur) ** p
     lo = np.floor(np.minimum(x.min(0), y.min(0)))
     hi = np.maximum(x.max(0), y.max(0))
     diameter = max(float(np.hypot(*(hi - lo))), blur)
@@ -516,19 +528,18 @@ def solve_multiscale(
     sup = _dense_support(src.levels[top].x, tgt.levels[top].x, p)
     f = np.zeros(len(src.levels[top].x))
     g = np.zeros(len(tgt.levels[top].x))
-    schedule = [s**p for s in _schedule(diameter, blur, scaling, cell / coarsening)]
-    # at the final ε the target stays on its coarsest grid with cells ≤ target_cell (p = 2
-    # only: the cost to a binned target splits exactly into the binned cost and the cells'
-    # variance) and only the source goes down to its points
-    t_cell = 2.0 * blur if target_cell is None else target_cell
-    t_last = sum(1 for h in sizes if h <= t_cell) if p == 2 else 0
-    for k, eps in enumerate(schedule):
-        last = k == len(schedule) - 1
-        want = (
-            min(t_last, level)
-            if last
-            else sum(1 for h in sizes if h <= coarsening * eps ** (1 / p))
-        )
+    sigmas = _schedule(diameter, blur, scaling, cell / coarsening)
+    w_est = 0.0  # W_p of the latest level's plan, for the relative_blur stopping rule
+    for k, sigma in enumerate(sigmas):
+        eps = sigma**p
+        last = k == len(sigmas) - 1 or sigma <= relative_blur * w_est
+        # at the final ε the target stays on its coarsest grid with cells ≤ target_cell (p = 2
+        # only: the cost to a binned target splits exactly into the binned cost and the cells'
+        # variance) and only the source goes down to its points
+        t_cell = 2.0 * sigma if target_cell is None else target_cell
+        t_last = sum(1 for h in sizes if h <= t_cell) if p == 2 else 0
+        s_last = min(sum(1 for h in sizes if h <= source_cell) if p == 2 else 0, t_last)
+        want = min(t_last, level) if last else sum(1 for h in sizes if h <= coarsening * sigma)
         while level > want:
             sup, f, g = _refine(
                 sup,
@@ -546,7 +557,7 @@ def solve_multiscale(
             level -= 1
             eps_prev = eps
         s_level = level
-        while last and s_level > 0:
+        while last and s_level > s_last:
             sup, f, g = _refine_source(
                 sup,
                 f,
@@ -575,6 +586,9 @@ def solve_multiscale(
         g_levels[level] = g
         iters += it + 1
         eps_prev = eps
+        if last:
+            break
+        w_est = float(data @ sup.cost) ** (1 / p)
     return _finish(
         sup,
         data,
@@ -582,14 +596,14 @@ def solve_multiscale(
         iters,
         src,
         target,
-        level,
+        (s_level, level),
         g_levels,
         x,
         y,
         b,
         p,
         tol,
-        eps_final,
+        eps,
         return_plan,
         t0,
     )
@@ -611,40 +625,49 @@ def _build_target(y, b, cell, lo, hi, diameter, dense_size) -> _Target:
     return _Target(_pyramid(y, b, sizes, np.floor(y.min(0))), sizes, cell)
 
 
-def _descendants(pyramid: _Pyramid, level: int) -> np.ndarray:
-    """(n + 1,) pointer: the points under cell k of ``level`` are ``[ptr[k], ptr[k+1])``."""
+def _cells(pyramid: _Pyramid, level: int):
+    """Which cell of ``level`` each point is in, and each cell's ``Σ a_i |x_i − x_cell|²``."""
     ptr = np.arange(len(pyramid.levels[level].x) + 1)
     for lv in range(level, 0, -1):
         ptr = pyramid.levels[lv].child_ptr[ptr]
-    return ptr
+    cell = np.repeat(np.arange(len(ptr) - 1), np.diff(ptr))
+    pts = pyramid.levels[0]
+    dev = pts.x - pyramid.levels[level].x[cell]
+    spread = np.bincount(
+        cell, weights=pts.a * np.einsum("ij,ij->i", dev, dev), minlength=len(ptr) - 1
+    )
+    return cell, spread
 
 
 def _finish(
-    sup, data, err, iters, src, target, t_level, g_levels, x, y, b, p, tol, eps, return_plan, t0
+    sup, data, err, iters, src, target, levels, g_levels, x, y, b, p, tol, eps, return_plan, t0
 ):
     """Cost, gradient, barycentres and plan in the caller's order.
 
-    With the target binned (``t_level > 0``) the plan is split within each
-    cell in proportion to its points' masses: a coupling of the points with
-    the same barycentres and gradient, whose cost is the binned plan's cost
-    plus the cells' mass-weighted variance.
+    ``levels = (s, t)`` are the source's and target's grid levels of the plan
+    (0: the points). A binned side's plan is split within each cell in
+    proportion to its points' masses: a coupling of the points with the same
+    barycentres, whose cost is the binned plan's cost plus the cells'
+    mass-weighted variance (p = 2).
     """
     tgt = target.pyramid
+    s_level, t_level = levels
     xs, a_int = src.levels[0].x, src.levels[0].a
     ys = tgt.levels[t_level].x
     plan = sp.csr_matrix((data, sup.indices, sup.indptr), shape=sup.shape)
     py = np.column_stack([plan @ np.ascontiguousarray(ys[:, k]) for k in range(2)])
     mass = np.add.reduceat(data, sup.indptr[:-1])
     cost = float(data @ sup.cost)
-    ptr = _descendants(tgt, t_level) if t_level else None
-    if ptr is not None:
-        cell = np.repeat(np.arange(len(ys)), np.diff(ptr))
-        dev = tgt.levels[0].x - ys[cell]
-        spread = np.bincount(
-            cell, weights=tgt.levels[0].a * np.einsum("ij,ij->i", dev, dev), minlength=len(ys)
-        )
+    if t_level:
+        t_cell, spread = _cells(tgt, t_level)
         got = np.bincount(sup.indices, weights=data, minlength=len(ys))  # the plan's column sums
         cost += float((got * _inverse(tgt.levels[t_level].a)) @ spread)
+    s_cell = None
+    if s_level:
+        s_cell, spread = _cells(src, s_level)
+        share = a_int * _inverse(src.levels[s_level].a)[s_cell]  # each point's share of its cell
+        cost += float((mass * _inverse(src.levels[s_level].a)) @ spread)
+        py, mass = py[s_cell] * share[:, None], mass[s_cell] * share
     if p == 2:
         grad = 2.0 * (a_int[:, None] * xs - py)
     else:
@@ -662,18 +685,20 @@ def _finish(
     out_bary[perm] = bary
     full = None
     if return_plan:
+        indptr, cols = sup.indptr, sup.indices
+        if t_level:  # split each target cell's share among its points
+            t_ptr = np.concatenate([[0], np.cumsum(np.bincount(t_cell, minlength=len(ys)))])
+            lens = np.diff(t_ptr)[cols]
+            indptr = np.concatenate([[0], np.cumsum(lens)])[indptr]
+            cols_c = cols
+            cols = _ragged_arange(t_ptr[cols_c], lens)
+            data = np.repeat(data / tgt.levels[t_level].a[cols_c], lens) * tgt.levels[0].a[cols]
+        full = sp.csr_matrix((data, tgt.perm[cols], indptr), shape=(sup.shape[0], len(y)))
+        if s_level:  # and each source cell's among its points
+            full = sp.diags(share) @ full[s_cell]
         inv = np.empty_like(perm)
         inv[perm] = np.arange(len(perm))
-        indptr, cols = sup.indptr, sup.indices
-        if ptr is not None:  # split each cell's share among its points
-            lens = np.diff(ptr)[cols]
-            cl = np.concatenate([[0], np.cumsum(lens)])
-            indptr = cl[indptr]
-            cols_c = cols
-            cols = _ragged_arange(ptr[cols_c], lens)
-            data = np.repeat(data / tgt.levels[t_level].a[cols_c], lens) * tgt.levels[0].a[cols]
-        shape = (sup.shape[0], len(y))
-        full = sp.csr_matrix((data, tgt.perm[cols], indptr), shape=shape)[inv]
+        full = sp.csr_matrix(full[inv])
     state = MultiscaleState(y=y, b=b, p=p, eps=eps, target=target, g_levels=g_levels)
     return TransportResult(
         cost=cost,

@@ -217,3 +217,25 @@ def test_binned_target_is_a_coupling_close_to_the_unbinned_solve(overlap_problem
     assert points.cost < binned.cost < points.cost + 0.5
     cos = _cos(_smoothed_field(x, binned.gradient, res), _smoothed_field(x, points.gradient, res))
     assert cos > 0.999
+
+
+def test_binned_source_is_a_coupling_close_to_the_points_solve():
+    """``source_cell`` on a dense (pixel) source against the solve on its points."""
+    yy, xx = np.mgrid[:96, :96] + 0.5
+    src = (xx - 40) ** 2 / 30**2 + (yy - 50) ** 2 / 20**2 < 1
+    tgt = (xx - 55) ** 2 + (yy - 45) ** 2 < 25**2
+    x = np.column_stack([xx[src], yy[src]])
+    y = np.column_stack([xx[tgt], yy[tgt]])
+    binned = solve_multiscale(x, None, y, None, source_cell=2.0)
+    points = solve_multiscale(x, None, y, None)
+    rows = np.asarray(binned.plan.sum(axis=1)).ravel()
+    np.testing.assert_allclose(rows, 1 / len(x), rtol=1e-9)
+    cols = np.asarray(binned.plan.sum(axis=0)).ravel()
+    assert np.abs(cols - 1 / len(y)).sum() == pytest.approx(binned.error, rel=1e-6)
+    # the reported cost and gradient are those of the returned plan of the points
+    d = x[binned.plan.nonzero()[0]] - y[binned.plan.nonzero()[1]]
+    assert binned.cost == pytest.approx(float(binned.plan.data @ (d**2).sum(1)), rel=1e-9)
+    np.testing.assert_allclose(binned.gradient, 2 * (x / len(x) - binned.plan @ y), atol=1e-12)
+    assert points.cost < binned.cost < points.cost + 1.0
+    cos = _cos(_smoothed_field(x, binned.gradient, 96), _smoothed_field(x, points.gradient, 96))
+    assert cos > 0.999
