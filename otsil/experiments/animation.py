@@ -18,6 +18,13 @@ The Large Steps step size is 0.01, not the library default 0.3 (tuned for
 metamorphoses that move everything far): the pixel strategy's W1 velocities
 have unit speed wherever the silhouettes differ, and with lr = 0.3 the arm
 overshoots and the IoU falls. The full run also runs the default for comparison.
+
+The pixel strategy renders at the camera's resolution here (``resolution=None``),
+not at its default 256² inside the 512² camera: with the target pooled to the
+coarser grid, boundary cells never balance exactly, the W1 velocities (unit
+speed wherever mass differs) never vanish, and the IoU to the edit falls from
+the first iteration (measured: 0.943 → 0.906 after 10 iterations at render
+128², 0.943 → 0.955 at render 512²).
 """
 
 from __future__ import annotations
@@ -125,7 +132,8 @@ def run(out, quick: bool = False) -> dict:
         t = time.process_time()
         r = run_morph(mesh, edited, "pixels", label=label, iterations=cfg["iterations"],
                       resolution=cfg["resolution"], camera=camera, normalize=False,
-                      save=cfg["save_every"], integrator_options={"lr": lr})  # fmt: skip
+                      save=cfg["save_every"], integrator_options={"lr": lr},
+                      strategy_options={"resolution": None})  # fmt: skip
         runs.append(r)
         res = r.result
         row = {"method": label, "lr": lr, "start_iou": float(res.iou[0]),
