@@ -329,7 +329,7 @@ class Centroids(Strategy):
 #: Plan choices of the pixel strategy (see :class:`Pixels`).
 PIXEL_PLANS = ("solver", "relay")
 #: Face-averaging rules of the pixel strategy's lift (see :class:`Pixels`).
-PIXEL_AVERAGES = ("all", "moving")
+PIXEL_AVERAGES = ("all", "moving", "sum")
 
 
 @dataclass(frozen=True, eq=False)
@@ -371,11 +371,16 @@ class Pixels(Strategy):
         (:func:`otsil.w1.common_mass_reduction`), so only pixels outside the
         target move. ``"relay"``: every source pixel a transport segment passes
         through relays up to its own mass along it (see Notes).
-    average : {"all", "moving"}
-        Which pixels the face averages of Eq. 10 count: ``"all"`` (the paper)
-        or only pixels with a nonzero velocity, so a face half over stationary
-        pixels moves at the speed of its moving ones; each vertex then averages
-        over its adjacent faces that received a moving pixel.
+    average : {"all", "moving", "sum"}
+        How Eq. 10 pools pixels into faces and faces into vertices. ``"all"``:
+        each face takes the mean over the pixels in its cone, each vertex the
+        mean over its adjacent faces that received any. ``"moving"``: the same
+        counting only pixels with a nonzero velocity (and faces that received
+        one), so a face half over stationary pixels moves at the speed of its
+        moving ones. ``"sum"``: Eq. 10 as printed — a face's velocity is the
+        sum over the pixels in its cone and each vertex divides the sum over
+        its faces by |T|, all its adjacent faces; like the chain rule, a face
+        then weighs by the number of pixels it covers.
 
     Notes
     -----
@@ -405,7 +410,7 @@ class Pixels(Strategy):
     resolution: int | tuple[int, int] | None = 256
     p: int = 1
     plan: Literal["solver", "relay"] = "solver"
-    average: Literal["all", "moving"] = "all"
+    average: Literal["all", "moving", "sum"] = "all"
 
     def __post_init__(self):
         _check_lift(self.lift)
@@ -461,7 +466,7 @@ class Pixels(Strategy):
         frags = self._fragments(mesh, camera)
         n = len(frags.positions)
         masses = np.full(n, 1.0 / n)
-        lift = self._lift(mesh, frags) if self.average == "all" else None
+        lift = None if self.average == "moving" else self._lift(mesh, frags, self.average)
         t1 = time.perf_counter()
         result = transport(
             frags.positions,
@@ -482,7 +487,7 @@ class Pixels(Strategy):
             gradient = _relay_gradient(frags, masses, t.points, result.plan)
         u = image_velocity(gradient, masses, self.p, self.lift)
         if lift is None:
-            lift = self._lift(mesh, frags, np.any(gradient != 0, axis=1))
+            lift = self._lift(mesh, frags, "moving", np.any(gradient != 0, axis=1))
         velocity = np.asarray(lift @ u.ravel()).reshape(-1, 3)
         t3 = time.perf_counter()
         return VelocityEstimate(
@@ -500,12 +505,17 @@ class Pixels(Strategy):
 
         With ``average="moving"`` the lift depends on the velocities, so
         :meth:`velocity` builds it after the transport; this returns the
-        ``"all"`` lift.
+        ``"all"`` lift then.
         """
         frags = self._fragments(mesh, camera)
         n = len(frags.positions)
+        average = "sum" if self.average == "sum" else "all"
         return Samples(
-            frags.positions, np.full(n, 1.0 / n), self.p, self._lift(mesh, frags), self.lift
+            frags.positions,
+            np.full(n, 1.0 / n),
+            self.p,
+            self._lift(mesh, frags, average),
+            self.lift,
         )
 
     def _fragments(self, mesh: Mesh, camera: Camera) -> _PixelFragments:
@@ -540,11 +550,13 @@ class Pixels(Strategy):
         return _PixelFragments(positions, sample_of_pixel, shape, scale, s, face, blocks)
 
     @staticmethod
-    def _lift(mesh: Mesh, frags: _PixelFragments, active=None) -> LinearOperator:
-        """Eq. 10 as an operator: face means of their pixels, vertex means of covered faces.
+    def _lift(
+        mesh: Mesh, frags: _PixelFragments, average: str = "all", active=None
+    ) -> LinearOperator:
+        """Eq. 10 as an operator, pooling as ``average`` says (see :class:`Pixels`).
 
-        ``active`` (bool per sample) restricts both means to the active pixels
-        and the faces that cover one (``average="moving"``); None counts all.
+        ``active`` (bool per sample, with ``average="moving"``) names the moving
+        pixels.
         """
         s, face, blocks = frags.sample, frags.face, frags.blocks
         if active is not None:
@@ -552,13 +564,13 @@ class Pixels(Strategy):
             s, face, blocks = s[keep], face[keep], blocks[keep]
         n_v, n_f, n = mesh.n_vertices, mesh.n_faces, len(frags.positions)
         count = np.bincount(face, minlength=n_f)
-        weight = 1.0 / count[face] if face.size else np.zeros(0)
+        weight = np.ones(face.size) if average == "sum" else 1.0 / count[face]
         to_faces = _sparse_blocks(blocks, face, s, weight, (3 * n_f, 2 * n))
-        # vertex = mean over its covered faces: column (f, k) of a covered face f holds
-        # component k of its three corners, each weighted by 1 / (covered faces there)
+        # vertex = mean over its covered faces (or all its faces, "sum"): column (f, k) of a
+        # covered face f holds component k of its three corners, weighted by 1 / (that count)
         covered = count > 0
         corners = mesh.faces[covered]
-        n_cov = np.bincount(corners.ravel(), minlength=n_v)
+        n_cov = np.bincount((mesh.faces if average == "sum" else corners).ravel(), minlength=n_v)
         indices = np.broadcast_to(
             3 * corners[:, None, :] + np.arange(3)[:, None], (len(corners), 3, 3)
         )
@@ -570,14 +582,12 @@ class Pixels(Strategy):
         return aslinearoperator(to_vertices) @ aslinearoperator(to_faces)
 
 
-def _relay_gradient(
-    frags: _PixelFragments, masses: np.ndarray, y: np.ndarray, plan, step: float = 0.5
-) -> np.ndarray:
+def _relay_gradient(frags: _PixelFragments, masses: np.ndarray, y: np.ndarray, plan) -> np.ndarray:
     """The W1 gradient of the relay plan (see :class:`Pixels`): ``−aᵢ Fᵢ / max(|Fᵢ|, aᵢ)``.
 
-    Each plan entry (i, j, w) with xᵢ ≠ yⱼ is a segment; it is sampled every
-    ``step`` rendering pixels and adds ``w · (yⱼ − xᵢ)/|yⱼ − xᵢ|`` once to every
-    source pixel whose cell it visits (its start cell included).
+    Each plan entry (i, j, w) with xᵢ ≠ yⱼ is a segment; it adds
+    ``w · (yⱼ − xᵢ)/|yⱼ − xᵢ|`` to the source pixels on its digital line (one
+    rendering cell per step along its major axis, from its start cell on).
     """
     x = frags.positions
     P = sp.coo_matrix(plan)
@@ -585,23 +595,34 @@ def _relay_gradient(
     d = y[j] - x[i]
     length = np.hypot(d[:, 0], d[:, 1])
     keep = (length > 0) & (w > 0)
-    i, d, length, w = i[keep], d[keep], length[keep], w[keep]
+    i, j, length, w = i[keep], j[keep], length[keep], w[keep]
+    # merge the entries of one source pixel whose ends share a cell of size ~ length / 16
+    # (directions change by < 1/10 rad): far pairs of a multiscale plan come in blocks
+    lev = np.floor(np.log2(np.maximum(length / 16.0, 1.0))).astype(np.int64)
+    cell = np.floor((y[j] - y.min(axis=0)) / (2.0**lev)[:, None]).astype(np.int64)
+    key = ((i * 32 + lev) << 40) | (cell[:, 0] << 20) | cell[:, 1]
+    _, group = np.unique(key, return_inverse=True)
+    group = group.ravel()
+    w, i = np.bincount(group, weights=w), i[np.unique(group, return_index=True)[1]]
+    end = np.column_stack([np.bincount(group, weights=P.data[keep] * y[j, c]) for c in range(2)])
+    d = end / w[:, None] - x[i]
+    length = np.hypot(d[:, 0], d[:, 1])
     unit = d / length[:, None]
     start = x[i] / frags.scale
     dr = d / frags.scale  # segment in rendering pixels
-    steps = np.ceil(np.hypot(dr[:, 0], dr[:, 1]) / step).astype(np.int64) + 1
+    major = np.abs(dr).max(axis=1)
+    steps = np.floor(major).astype(np.int64) + 1
     seg = np.repeat(np.arange(len(i)), steps)
     k = np.arange(seg.size) - np.repeat(np.cumsum(steps) - steps, steps)
-    t = k / np.maximum(steps - 1, 1)[seg]
-    pts = start[seg] + t[:, None] * dr[seg]
+    t = k / major[seg]  # unit steps along the major axis: each cell once
     h, wd = frags.shape
-    col, row = np.floor(pts[:, 0]).astype(np.int64), np.floor(pts[:, 1]).astype(np.int64)
+    col = np.floor(start[seg, 0] + t * dr[seg, 0]).astype(np.int64)
+    row = np.floor(start[seg, 1] + t * dr[seg, 1]).astype(np.int64)
     inside = (col >= 0) & (col < wd) & (row >= 0) & (row < h)
-    seg, cell = seg[inside], row[inside] * wd + col[inside]
-    sample = frags.sample_of_pixel[cell]
+    seg = seg[inside]
+    sample = frags.sample_of_pixel[row[inside] * wd + col[inside]]
     on = sample >= 0
-    pair = np.unique(seg[on] * len(x) + sample[on])
-    seg, sample = pair // len(x), pair % len(x)
+    seg, sample = seg[on], sample[on]
     flux = np.zeros((len(x), 2))
     for c in range(2):
         flux[:, c] = np.bincount(sample, weights=w[seg] * unit[seg, c], minlength=len(x))

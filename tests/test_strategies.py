@@ -352,7 +352,7 @@ def test_pixel_moving_average_ignores_stationary_pixels():
         adj = [fi for fi, f in enumerate(mesh.faces) if v in f and fi in face_vel]
         if adj:
             expected[v] = np.mean([face_vel[fi] for fi in adj], axis=0)
-    got = (strategy._lift(mesh, frags, moving) @ u.ravel()).reshape(-1, 3)
+    got = (strategy._lift(mesh, frags, "moving", moving) @ u.ravel()).reshape(-1, 3)
     np.testing.assert_allclose(got, expected, rtol=1e-8, atol=1e-12)
     # the paper's rule counts the stationary pixels too, so it moves the faces less
     paper = (strategy._lift(mesh, frags) @ u.ravel()).reshape(-1, 3)
@@ -428,3 +428,30 @@ def test_pixel_options_are_checked():
         Pixels(p=2, plan="relay")
     with pytest.raises(ValueError, match="average must be"):
         Pixels(average="some")
+
+
+def test_pixel_sum_pooling_is_eq10_as_printed():
+    """``average="sum"``: face = sum over its pixels, vertex = (1/|T|) Σ over all its faces."""
+    mesh = two_layer_mesh()
+    camera = Camera.look_at((0.1, 0.2, 3), fov=40, resolution=20)
+    strategy = Pixels(resolution=None, average="sum")
+    s = strategy.sample(mesh, camera)
+    u = np.random.default_rng(8).normal(size=(s.n, 2))
+    uv, _ = camera.project(mesh.vertices)
+    face_vel = np.zeros((mesh.n_faces, 3))
+    for fi, f in enumerate(mesh.faces):
+        for i in range(s.n):
+            if _inside(uv[f], s.positions[i]):
+                point = _face_point(mesh, camera, f, s.positions[i])
+                face_vel[fi] += np.linalg.pinv(camera.jacobian(point[None])[0]) @ u[i]
+    expected = np.array(
+        [
+            np.mean([face_vel[fi] for fi, f in enumerate(mesh.faces) if v in f], axis=0)
+            for v in range(mesh.n_vertices)
+        ]
+    )
+    got = (s.lift @ u.ravel()).reshape(-1, 3)
+    np.testing.assert_allclose(got, expected, rtol=1e-8, atol=1e-12)
+    # and it is not the mean rule: faces covering several pixels weigh more
+    mean = (Pixels(resolution=None).sample(mesh, camera).lift @ u.ravel()).reshape(-1, 3)
+    assert not np.allclose(got, mean)
