@@ -243,6 +243,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
         normalize=False,
         save=args.save_every,
         integrator_options=None if lr is None else {"lr": lr},
+        strategy_options={"resolution": args.pixel_res} if args.strategy == "pixels" else None,
         callback=lambda record, mesh: write_frame(record.iteration, mesh),
         progress=not args.quiet,
     )
@@ -374,6 +375,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="front",
         choices=["front", "back", "left", "right", "top", "bottom"],
         help="the camera the silhouette was rendered with (otsil render --view)",
+    )
+    p.add_argument(
+        "--pixel-res",
+        type=_positive_int,
+        default=None,
+        help="pixel strategy: render the mesh at this size (default: the edited image's; "
+        "coarser renders pool the target, which makes small edits drift)",
     )
     p.add_argument("--save-every", type=_positive_int, default=2, help="a frame every k iterations")
     p.add_argument("--fps", type=_positive_int, default=12, help="GIF frames per second")

@@ -173,3 +173,21 @@ def test_animate_interrupted_keeps_the_frames_so_far(tmp_path, capsys, monkeypat
     ]
     assert (out / "animation.gif").exists() and (out / "final.obj").exists()
     assert json.loads((out / "history.json").read_text())["iterations"] == 3
+
+
+@pytest.mark.parametrize(("argv", "expected"), [([], None), (["--pixel-res", "24"], 24)])
+def test_animate_renders_the_pixel_strategy_at_the_edit_size_unless_told(
+    tmp_path, capsys, monkeypatch, argv, expected
+):
+    _, edited = render_and_edit(tmp_path, capsys, res=48)
+    seen = []
+    original = Pixels.velocity
+
+    def spy(self, *args, **kwargs):
+        seen.append(self.resolution)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(Pixels, "velocity", spy)
+    code, _, _ = run(capsys, "animate", "sphere", str(edited), "--out", str(tmp_path / "a"),
+                     "--iters", "1", "--frame-res", "16", "--quiet", *argv)  # fmt: skip
+    assert code == 0 and seen == [expected]
