@@ -140,10 +140,14 @@ def run_one(name, solver):
     a = np.full(len(x), 1 / len(x))
     b = np.full(len(y), 1 / len(y))
     out = {}
-    if solver in ("auto", "reference_finest"):
+    if solver in ("auto", "auto_source_cell", "reference_finest"):
         from otsil.multiscale import solve_multiscale
 
-        kw = {} if solver == "auto" else dict(blur=0.5, tol=1e-3, max_iter=3000)
+        kw = {
+            "auto": {},
+            "auto_source_cell": dict(source_cell=2.0),
+            "reference_finest": dict(blur=0.5, tol=1e-3, max_iter=3000, relative_blur=0.0),
+        }[solver]
         if p == 1:
             kw.setdefault("blur", 0.25)
         if name.endswith("_warm"):
@@ -230,13 +234,13 @@ def main():
         exact_ok = len(x) * len(y) <= (10500**2 if not args.quick else 3000**2)
         ref_solver = "emd" if exact_ok else "reference_finest"
         ref = subprocess_run(name, ref_solver, 900)
-        solvers = ["auto"]
+        solvers = ["auto"] + (["auto_source_cell"] if name.startswith("px_px_") else [])
         if len(x) * len(y) <= 10500**2:
             solvers.append("pot_sinkhorn")
         if have_geomloss and p == 2 and not name.endswith("_warm"):
             solvers.append("geomloss_multiscale" if have_keops else "geomloss_tensorized")
         for solver in solvers:
-            r = subprocess_run(name, solver, 300 if solver == "auto" else 120)
+            r = subprocess_run(name, solver, 300 if solver.startswith("auto") else 120)
             row = dict(
                 problem=desc + (" (warm)" if name.endswith("_warm") else ""),
                 n=len(x),
@@ -272,7 +276,9 @@ def main():
         "whose reference is computed at the moved source). Peak memory is the subprocess's "
         "ru_maxrss (includes the interpreter and, for POT, the dense cost matrix). *CPU s* is the "
         "solver process's CPU time (otsil rows only): the machine is shared, so wall time "
-        "includes waiting for a core.",
+        "includes waiting for a core. `auto_source_cell` = `auto` with `source_cell=2` (the "
+        "dense source kept on 2 px cells at the final blur, each pixel taking its cell's "
+        "barycentre).",
         "",
         "| problem | N | M | solver | seconds (wall) | CPU s | peak MiB | cost rel. err | grad cos "
         "| ref | ref seconds |",
