@@ -455,3 +455,23 @@ def test_pixel_sum_pooling_is_eq10_as_printed():
     # and it is not the mean rule: faces covering several pixels weigh more
     mean = (Pixels(resolution=None).sample(mesh, camera).lift @ u.ravel()).reshape(-1, 3)
     assert not np.allclose(got, mean)
+
+
+def test_pixels_p2_transports_the_same_samples_quadratically():
+    rng = np.random.default_rng(9)
+    mesh = random_mesh(rng, subdivisions=2)
+    camera = Camera.default(32)
+    target = np.zeros((32, 32), bool)
+    target[9:20, 11:24] = True
+    est = Pixels(p=2, resolution=None).velocity(mesh, camera, target, solver="exact")
+    s = est.samples
+    assert s.p == 2 and est.transport.p == 2
+    # independent: exact W2² between the same pixel centres and the target's
+    i, j = np.nonzero(rasterize(mesh, camera).mask)
+    x = np.column_stack([j + 0.5, i + 0.5])
+    ti, tj = np.nonzero(target)
+    ref = transport(x, None, np.column_stack([tj + 0.5, ti + 0.5]), None, p=2, solver="exact")
+    assert est.cost == pytest.approx(ref.cost, rel=1e-9)
+    # the lifted vectors are the barycentric displacements ŷ − x
+    u = image_velocity(est.transport.gradient, s.masses, 2, "pinv")
+    np.testing.assert_allclose(u, est.transport.barycenter - s.positions, atol=1e-9)
