@@ -18,6 +18,9 @@ The Large Steps step size is 0.01, not the library default 0.3 (tuned for
 metamorphoses that move everything far): the pixel strategy's W1 velocities
 have unit speed wherever the silhouettes differ, and with lr = 0.3 the arm
 overshoots and the IoU falls. The full run also runs the default for comparison.
+An animation ends when its silhouette stops improving: the run stops once the
+best IoU has not risen by 1e-3 for ``patience`` iterations (left alone, the
+pixel strategy's IoU slowly falls again after its peak).
 
 The pixel strategy renders at the camera's resolution here (``resolution=None``),
 not at its default 256² inside the 512² camera: with the target pooled to the
@@ -46,10 +49,10 @@ from otsil.mesh import Mesh
 EDIT = dict(
     pivot=(200.0, 205.0), angle=-25.0, radius=95.0, falloff=20.0, box=(0.0, 0.0, 200.0, 215.0)
 )
-FULL = dict(resolution=512, iterations=60, max_faces=None, lrs=(0.01, 0.3), save_every=2,
-            frame_resolution=256, margin=0.02)  # fmt: skip
-QUICK = dict(resolution=128, iterations=8, max_faces=20_000, lrs=(0.01,), save_every=2,
-             frame_resolution=96, margin=0.02)  # fmt: skip
+FULL = dict(resolution=512, iterations=80, patience=10, max_faces=None, lrs=(0.01, 0.3),
+            save_every=2, frame_resolution=512, margin=0.02)  # fmt: skip
+QUICK = dict(resolution=128, iterations=8, patience=None, max_faces=20_000, lrs=(0.01,),
+             save_every=2, frame_resolution=128, margin=0.02)  # fmt: skip
 
 
 def armadillo_edit(mesh: Mesh, camera: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -93,7 +96,8 @@ def vertex_motion(start: Mesh, final: Mesh, camera: Camera, region: np.ndarray) 
     return row
 
 
-def _frame(mesh: Mesh, camera: Camera, target: np.ndarray, resolution: int) -> np.ndarray:
+def _frame(mesh: Mesh, camera: Camera, target: np.ndarray, resolution: int, crop=None):
+    """Shaded mesh, the edited outline in red, cropped to ``crop`` (fractions y0, y1, x0, x1)."""
     from skimage.transform import resize
 
     from otsil.render import overlay_outline, shade
@@ -101,7 +105,18 @@ def _frame(mesh: Mesh, camera: Camera, target: np.ndarray, resolution: int) -> n
     img = shade(mesh, camera.with_resolution(resolution))
     outline = resize(target.astype(float), img.shape[:2], order=1, anti_aliasing=True) > 0.5
     img = overlay_outline(img, outline, width=max(1, resolution // 256))
+    if crop is not None:
+        h, w = img.shape[:2]
+        img = img[round(crop[0] * h) : round(crop[1] * h), round(crop[2] * w) : round(crop[3] * w)]
     return (np.clip(img, 0, 1) * 255).astype(np.uint8)
+
+
+def _crop(*masks: np.ndarray, pad: float = 0.04) -> tuple[float, float, float, float]:
+    """The bounding box of the masks' union, padded, as fractions of the image size."""
+    ii, jj = np.nonzero(np.logical_or.reduce(masks))
+    h, w = masks[0].shape
+    return (max(0.0, ii.min() / h - pad), min(1.0, (ii.max() + 1) / h + pad),
+            max(0.0, jj.min() / w - pad), min(1.0, (jj.max() + 1) / w + pad))  # fmt: skip
 
 
 def run(out, quick: bool = False) -> dict:
@@ -133,10 +148,11 @@ def run(out, quick: bool = False) -> dict:
         r = run_morph(mesh, edited, "pixels", label=label, iterations=cfg["iterations"],
                       resolution=cfg["resolution"], camera=camera, normalize=False,
                       save=cfg["save_every"], integrator_options={"lr": lr},
-                      strategy_options={"resolution": None})  # fmt: skip
+                      strategy_options={"resolution": None}, patience=cfg["patience"],
+                      min_delta=1e-3)  # fmt: skip
         runs.append(r)
         res = r.result
-        row = {"method": label, "lr": lr, "start_iou": float(res.iou[0]),
+        row = {"method": label, "lr": lr, "stopped": res.stopped, "start_iou": float(res.iou[0]),
                "final_iou": float(res.iou[-1]), "best_iou": float(res.iou.max()),
                "best_iteration": int(np.argmax(res.iou)), "iterations": r.iterations,
                "wall_s": r.wall_seconds, "cpu_s": r.cpu_seconds}  # fmt: skip
@@ -150,15 +166,17 @@ def run(out, quick: bool = False) -> dict:
     main = runs[0].result
     frames_dir = out / "frames"
     frames_dir.mkdir(exist_ok=True)
-    frames = []
+    frames, crop = [], _crop(mask, edited)
     for it in sorted(main.snapshots):
-        frames.append(_frame(main.mesh_at(it), camera, edited, cfg["frame_resolution"]))
+        frames.append(_frame(main.mesh_at(it), camera, edited, cfg["frame_resolution"], crop))
         with atomic_path(frames_dir / f"frame_{it:04d}.png", overwrite=True) as tmp:
             iio.imwrite(tmp, frames[-1])
     with atomic_path(out / "animation.gif", overwrite=True) as tmp:
         iio.imwrite(tmp, frames, extension=".gif", duration=1000 / 12, loop=0)
     _edit_figure(mask, edited, region, out / "edit.png")
-    _filmstrip(main, camera, edited, cfg, out / "filmstrip.png")
+    _filmstrip(main, camera, edited, cfg, out / "filmstrip.png", crop)
+    upper = (crop[0], (crop[0] + crop[1]) / 2, crop[2], crop[3])  # the arm: the upper half
+    _filmstrip(main, camera, edited, cfg, out / "filmstrip_arm.png", upper)
     plot_runs(runs, out / "iou.png", title="Armadillo, raised left arm: IoU to the edited mask")
     extra = {"config": {**cfg, "edit": EDIT, "margin_px": margin}, "machine": machine(),
              "iou": {r.label: [float(v) for v in r.result.iou] for r in runs}}  # fmt: skip
@@ -190,7 +208,7 @@ def _edit_figure(mask, edited, region, path):
         fig.savefig(tmp, format="png")
 
 
-def _filmstrip(result, camera, target, cfg, path, n: int = 6):
+def _filmstrip(result, camera, target, cfg, path, crop, n: int = 6):
     from matplotlib.figure import Figure  # no pyplot: leave the caller's backend alone
 
     saved = sorted(result.snapshots)
@@ -199,7 +217,7 @@ def _filmstrip(result, camera, target, cfg, path, n: int = 6):
     fig = Figure(figsize=(2.0 * len(its), 2.3), dpi=100)
     axes = fig.subplots(1, len(its), squeeze=False)[0]
     for ax, it in zip(axes, its, strict=True):
-        ax.imshow(_frame(result.mesh_at(it), camera, target, cfg["frame_resolution"]))
+        ax.imshow(_frame(result.mesh_at(it), camera, target, cfg["frame_resolution"], crop))
         ax.set_title(f"it {it}  IoU {iou[it]:.3f}", fontsize=8)
         ax.axis("off")
     fig.tight_layout()

@@ -13,6 +13,8 @@ and the vertex strategy self-intersections; with filtering both go away.
 
 Igea has 268k faces; the source is decimated to ``max_faces`` (20k in the full
 run) so that six runs fit in 15 minutes. Lucy, the target, is rendered whole.
+The pixel strategy renders the source at the camera's resolution (512²), not
+at its 256² default.
 """
 
 from __future__ import annotations
@@ -59,7 +61,7 @@ def run(out, quick: bool = False) -> dict:
             r = run_morph(source, target_mask, strategy, label=f"{strategy}, {name}",
                           integrator=integrator, iterations=cfg["iterations"],
                           resolution=cfg["resolution"], camera=camera, normalize=False,
-                          save=cfg["save"])  # fmt: skip
+                          save=cfg["save"], strategy_options=_options(strategy))  # fmt: skip
             runs.append(r)
             row = {"strategy": strategy, "integrator": integrator}
             row.update(summary_row(r, checkpoints=cfg["checkpoints"], thresholds=(0.8, 0.9)))
@@ -76,6 +78,12 @@ def run(out, quick: bool = False) -> dict:
     write_filmstrips(runs, out, "filmstrip", resolution=160 if not quick else 96)
     _final_grid(runs, target, camera, out / "final_meshes.png", 320 if not quick else 96)
     return {"rows": rows}
+
+
+def _options(strategy: str) -> dict | None:
+    # the pixel strategy renders at the camera's resolution: a coarser render pools the
+    # target onto its grid, and the W1 velocities then never settle (docs/results/animation.md)
+    return {"resolution": None} if strategy == "pixels" else None
 
 
 def _final_grid(runs, target, camera, path, resolution: int):
