@@ -170,12 +170,15 @@ def reference(name: str, n: int, m: int, reuse: bool) -> tuple[str, dict]:
 
 
 def main():
+    global CAP
     ap = argparse.ArgumentParser()
     ap.add_argument("--problems", nargs="*", default=PROBLEMS)
     ap.add_argument("--configs", nargs="*", help="labels of CONFIGS to run (default: all)")
     ap.add_argument("--reuse-reference", action="store_true", help="reuse saved references")
     ap.add_argument("--no-write", action="store_true", help="print only, leave RESULTS.md")
+    ap.add_argument("--cap", type=float, default=CAP, help="wall seconds per GeomLoss run")
     args = ap.parse_args()
+    CAP = args.cap
     if not (VENV / "bin" / "python").exists():
         sys.exit(f"no GeomLoss venv at {VENV}: see this script's docstring (or set GEOMLOSS_VENV)")
     if args.configs:
