@@ -1,4 +1,4 @@
-"""Benchmark otsil's fast OT solver against POT and GeomLoss on image-space problems.
+"""Benchmark otsil's fast OT solver against POT on image-space problems.
 
 Every (problem, solver) pair runs in its own subprocess so that peak memory
 (``ru_maxrss``) is that run's alone. Reference per problem: POT's exact
@@ -8,8 +8,9 @@ multiscale solver itself at a 4× smaller ε and 10× tighter tolerance (the
 splatting both fields on the pixel grid and blurring with a 1.5 px Gaussian
 (exact plans are not unique there); cost errors are relative.
 
-Run: ``python benchmarks/bench_transport.py [--quick]``. Peers that are not
-installed (GeomLoss, PyKeOps, torch) are skipped.
+Run: ``python benchmarks/bench_transport.py [--quick]``. GeomLoss, which
+needs torch, runs from its own virtualenv in ``bench_geomloss.py`` on these
+same problems and references.
 """
 
 from __future__ import annotations
@@ -151,13 +152,13 @@ def run_one(name, solver):
         if p == 1:
             kw.setdefault("blur", 0.25)
         if name.endswith("_warm"):
-            r0 = solve_multiscale(x, a, y, b, p, **kw)
+            r0 = solve_multiscale(x, a, y, b, p, return_plan=False, **kw)
             x = moved(x, y)
             c0 = time.process_time()
-            r = solve_multiscale(x, a, y, b, p, warm_start=r0.state, **kw)
+            r = solve_multiscale(x, a, y, b, p, warm_start=r0.state, return_plan=False, **kw)
         else:
             c0 = time.process_time()
-            r = solve_multiscale(x, a, y, b, p, **kw)
+            r = solve_multiscale(x, a, y, b, p, return_plan=False, **kw)
         out = dict(
             cpu=time.process_time() - c0,
             seconds=r.seconds,
@@ -186,25 +187,6 @@ def run_one(name, solver):
             plan = ot.sinkhorn(a, b, m, reg=1.0, method="sinkhorn_log", numItermax=2000)
         out = dict(seconds=time.perf_counter() - t, cost=float((plan * m).sum()))
         out["grad"] = _gradient_exact(x, y, plan, p).tolist()
-    elif solver.startswith("geomloss"):
-        import torch
-        from geomloss import SamplesLoss
-
-        backend = "multiscale" if solver == "geomloss_multiscale" else "online"
-        torch.set_num_threads(2)
-        xt = torch.tensor(x / res, requires_grad=True)
-        yt = torch.tensor(y / res)
-        at, bt = torch.tensor(a), torch.tensor(b)
-        loss = SamplesLoss(
-            "sinkhorn", p=2, blur=1.0 / res, scaling=0.5, debias=False, backend=backend
-        )
-        t = time.perf_counter()
-        val = loss(at, xt, bt, yt)
-        (gx,) = torch.autograd.grad(val, [xt])
-        sec = time.perf_counter() - t
-        # GeomLoss' cost is |x − y|²/2 in unit-square coordinates: rescale to pixel² and
-        # to the gradient of Σ P |x − y|²
-        out = dict(seconds=sec, cost=float(val) * 2 * res**2, grad=(gx.numpy() * 2 * res).tolist())
     out["peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return out
 
@@ -224,10 +206,6 @@ def main():
         name, solver, path = args.one
         Path(path).write_text(json.dumps(run_one(name, solver)))
         return
-    import importlib.util
-
-    have_geomloss = all(importlib.util.find_spec(m) for m in ("torch", "geomloss"))
-    have_keops = importlib.util.find_spec("pykeops") is not None
     rows = []
     for name in args.problems:
         x, y, res, p, desc = problem(name)
@@ -237,8 +215,6 @@ def main():
         solvers = ["auto"] + (["auto_source_cell"] if name.startswith("px_px_") else [])
         if len(x) * len(y) <= 10500**2:
             solvers.append("pot_sinkhorn")
-        if have_geomloss and p == 2 and not name.endswith("_warm"):
-            solvers.append("geomloss_multiscale" if have_keops else "geomloss_tensorized")
         for solver in solvers:
             r = subprocess_run(name, solver, 300 if solver.startswith("auto") else 120)
             row = dict(
@@ -276,7 +252,10 @@ def main():
         "whose reference is computed at the moved source). Peak memory is the subprocess's "
         "ru_maxrss (includes the interpreter and, for POT, the dense cost matrix). *CPU s* is the "
         "solver process's CPU time (otsil rows only): the machine is shared, so wall time "
-        "includes waiting for a core. `auto_source_cell` = `auto` with `source_cell=2` (the "
+        "includes waiting for a core. otsil rows return cost and gradient, not the plan "
+        "(`return_plan=False`, as the deformation loop does; an entropic plan at a few pixels' "
+        "blur on 3·10⁵ points has 10⁷–10⁸ entries). GeomLoss is compared in its own section "
+        "(`bench_geomloss`). `auto_source_cell` = `auto` with `source_cell=2` (the "
         "dense source kept on 2 px cells at the final blur, each pixel taking its cell's "
         "barycentre).",
         "",
