@@ -481,7 +481,11 @@ def solve_multiscale(
         target (positions and masses) with the same ``cell``, the target's pyramid
         is reused; otherwise it is ignored. The result equals the cold solve's.
     return_plan : bool
-        Form the sparse plan (N, M) in the caller's point order.
+        Form the sparse plan (N, M) in the caller's point order. It holds about
+        ``N · 20 (σ/h)²`` entries for a final blur σ on a target of pixel
+        spacing h: 10⁷–10⁸ (gigabytes) for 3·10⁵ points at a few pixels' blur,
+        most of the time of such a solve. Cost, gradient and barycentres do
+        not need it: pass False for large problems.
 
     Returns
     -------
