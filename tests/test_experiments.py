@@ -20,6 +20,10 @@ def test_shape_from_silhouettes_quick(tmp_path):
     assert hull[4]["held_out_iou"] > hull[1]["held_out_iou"]
     assert hull[4]["chamfer"] < hull[1]["chamfer"]
     assert all(0 <= r["held_out_iou"] <= 1 and r["chamfer"] > 0 for r in rows)
+    # four silhouettes pin the shape down better than one, for the morph too
+    otsil = {r["views"]: r for r in rows if r["method"] == "otsil (rim)"}
+    assert otsil[4]["held_out_iou"] > otsil[1]["held_out_iou"] + 0.1
+    assert otsil[4]["chamfer"] < otsil[1]["chamfer"]
 
 
 def test_unknown_experiment_is_refused(tmp_path):

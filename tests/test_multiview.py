@@ -13,8 +13,10 @@ from otsil.morph import morph
 from otsil.multiview import (
     RIM_FLOOR,
     combine_velocities,
+    rim_distance,
     ring_cameras,
     sphere_cameras,
+    vertex_normals,
     view_weights,
 )
 from otsil.raster import rasterize
@@ -43,14 +45,14 @@ def test_one_view_is_passed_through_unchanged():
     assert combine_velocities(m, [Camera.default(32)], [v]) is v
 
 
-def test_mean_rule_is_the_plain_average_and_rim_favours_the_contour():
+def test_mean_rule_is_the_plain_average_and_facing_favours_the_contour():
     m = shapes.sphere(2)
     cams = ring_cameras(2, resolution=32)  # front (+z) and back (-z)
     rng = np.random.default_rng(1)
     vs = [rng.normal(size=(m.n_vertices, 3)) for _ in cams]
     np.testing.assert_allclose(combine_velocities(m, cams, vs, "mean"), 0.5 * (vs[0] + vs[1]))
     cam = Camera.default(32)
-    w = view_weights(m, [cam], "rim")[0]
+    w = view_weights(m, [cam], "facing")[0]
     # on a sphere the normal is the position; the perspective rim is where n ⟂ the ray
     n = m.vertices / np.linalg.norm(m.vertices, axis=1, keepdims=True)
     ray = m.vertices - cam.eye
@@ -60,6 +62,50 @@ def test_mean_rule_is_the_plain_average_and_rim_favours_the_contour():
     assert np.corrcoef(w, -facing)[0, 1] > 0.99
     with pytest.raises(ValueError, match="rule"):
         view_weights(m, cams, "median")
+
+
+def test_rim_distance_is_small_on_the_outline_and_the_radius_at_the_centre():
+    m = shapes.sphere(4)
+    cam = Camera.default(128)
+    d = rim_distance(m, cam)
+    # independent: the perspective outline of a unit sphere seen from distance D is a
+    # circle of angular radius asin(1/D); the front vertex projects to its centre
+    dist = np.linalg.norm(cam.eye)
+    radius_px = cam.focal * np.tan(np.arcsin(1 / dist))
+    front = np.argmax(m.vertices @ (cam.eye / dist))
+    assert d[front] == pytest.approx(radius_px, abs=1.5)
+    n = m.vertices / np.linalg.norm(m.vertices, axis=1, keepdims=True)
+    ray = m.vertices - cam.eye
+    facing = np.abs(np.einsum("ij,ij->i", n, ray / np.linalg.norm(ray, axis=1, keepdims=True)))
+    assert np.all(d[facing < 0.02] <= 1.5)  # on the contour generator
+    uv, _ = cam.project(m.vertices)
+    centre = np.linalg.norm(uv - cam.principal, axis=1)
+    np.testing.assert_allclose(d, np.abs(radius_px - centre), atol=1.5)
+    far = Camera.look_at((0, 0, 3.5), target=(10, 0, 0), resolution=32)  # sphere off-screen
+    assert np.all(np.isinf(rim_distance(m, far)))
+
+
+def test_rim_rule_keeps_the_normal_part_of_the_views_that_see_the_vertex_on_their_outline():
+    m = shapes.sphere(3)
+    cams = ring_cameras(2, resolution=192, start=90.0)  # along +x and -x
+    n = vertex_normals(m)
+    rng = np.random.default_rng(2)
+    vs = [rng.normal(size=(m.n_vertices, 3)) for _ in cams]
+    v = combine_velocities(m, cams, vs, "rim")
+    np.testing.assert_allclose(np.cross(v, n), 0.0, atol=1e-12)  # along the normal only
+    w = view_weights(m, cams, "rim")
+    expected = sum(wk * np.einsum("ij,ij->i", vk, n) for wk, vk in zip(w, vs, strict=True))
+    np.testing.assert_allclose(np.einsum("ij,ij->i", v, n), expected / np.maximum(w.sum(0), 1))
+    # both cameras look along x: vertices near the poles ±x sit inside both outlines
+    poles = np.abs(m.vertices[:, 0]) > 0.95
+    assert poles.any() and np.all(w[:, poles] < 1e-3)
+    assert np.all(np.linalg.norm(v[poles], axis=1) < 1e-2 * np.linalg.norm(vs[0][poles], axis=1))
+    # each view's contour generator (n ⟂ ray: x = ±1/D on a unit sphere) has full weight
+    for k, cam in enumerate(cams):
+        ray = m.vertices - cam.eye
+        on = np.abs(np.einsum("ij,ij->i", n, ray)) < 0.02 * np.linalg.norm(ray, axis=1)
+        assert on.any() and np.all(w[k, on] > 0.9)
+        assert np.all(w[1 - k, on] < 1e-3)  # and is deep inside the other view's outline
 
 
 def test_a_list_with_one_view_gives_the_single_view_history():

@@ -18,17 +18,26 @@ import numpy as np
 
 from otsil import data, shapes
 from otsil.io import atomic_path
-from otsil.mesh import normalize
+from otsil.mesh import normalize, subdivide
 from otsil.metrics import iou
 from otsil.morph import morph
 from otsil.multiview import ring_cameras, sphere_cameras
 from otsil.raster import rasterize
 from otsil.visual_hull import chamfer_distance, visual_hull
 
-FULL = dict(models=("spot", "puppet"), ks=(1, 2, 4, 8, 16), resolution=512, iterations=150,
-            rules=("rim", "mean"), hull_resolution=192, source_subdivisions=4)  # fmt: skip
-QUICK = dict(models=("puppet",), ks=(1, 4), resolution=128, iterations=25, rules=("rim",),
-             hull_resolution=64, source_subdivisions=3)  # fmt: skip
+#: ``stages`` per model: coarse to fine, (icosphere subdivisions, iterations, Large Steps
+#: lr, image downsampling factor) each; a stage starts from the previous one's mesh
+#: subdivided to that level and estimates velocities on the views' masks downsampled by
+#: that factor (evaluation is always at full resolution). The puppet is trimmed to fit
+#: the 15-minute budget: fewer iterations, and its fine stage on 256² masks.
+FULL = dict(models=("spot", "puppet"), ks=(1, 2, 4, 8, 16), resolution=512,
+            stages={"spot": ((3, 30, 0.3, 2), (4, 40, 0.1, 1)),
+                    "puppet": ((3, 20, 0.3, 2), (4, 20, 0.1, 2))},
+            rules=("rim", "mean"), hull_resolution=192,
+            strategy_options={"weights": "area"})  # fmt: skip
+QUICK = dict(models=("puppet",), ks=(1, 4), resolution=128,
+             stages={"puppet": ((2, 15, 0.3, 1), (3, 10, 0.1, 1))}, rules=("rim",),
+             hull_resolution=64, strategy_options={"weights": "area"})  # fmt: skip
 
 
 def held_out_cameras(resolution: int):
@@ -39,47 +48,89 @@ def evaluate(mesh, truth, cameras) -> float:
     return float(np.mean([iou(rasterize(mesh, c).mask, rasterize(truth, c).mask) for c in cameras]))
 
 
+def downsample(camera, mask, factor: int):
+    """The view at 1/factor of its resolution: a pixel is set when most of its block is."""
+    if factor == 1:
+        return camera, mask
+    h, w = mask.shape
+    if h % factor or w % factor:
+        raise ValueError(f"a {w}x{h} mask does not split into {factor}x{factor} blocks")
+    blocks = mask.reshape(h // factor, factor, w // factor, factor).mean(axis=(1, 3))
+    return camera.with_resolution((w // factor, h // factor)), blocks >= 0.5
+
+
+def recover(views, stages, rule: str, strategy_options=None):
+    """Morph a sphere through the coarse-to-fine ``stages``; the last stage's :class:`MorphResult`.
+
+    Large Steps with λ = 19 smooths the high frequencies of a fine mesh so much
+    that a fine sphere stays a blob; a coarse sphere finds the overall shape
+    fast and each subdivided stage (with a smaller step) adds the detail.
+    """
+    mesh = None
+    for subdivisions, iterations, lr, factor in stages:
+        if mesh is None:
+            mesh = shapes.sphere(subdivisions)
+        while mesh.n_faces < 20 * 4**subdivisions:
+            mesh = subdivide(mesh)
+        r = morph(mesh, [downsample(c, m, factor) for c, m in views], normalize=False,
+                  iterations=iterations, combine=rule, save=None,
+                  strategy_options=strategy_options, integrator_options={"lr": lr})  # fmt: skip
+        mesh = r.mesh
+    return r
+
+
 def run(out, quick: bool = False) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = QUICK if quick else FULL
     rows, meshes = [], {}
+    start, start_cpu = time.perf_counter(), time.process_time()
     for model in cfg["models"]:
         truth = normalize(data.load(model))
         test_cams = held_out_cameras(cfg["resolution"])
         for k in cfg["ks"]:
             cams = sphere_cameras(k, resolution=cfg["resolution"])
             views = [(c, rasterize(truth, c).mask) for c in cams]
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             hull = visual_hull(views, resolution=cfg["hull_resolution"])
-            rows.append(
-                _row(model, k, "visual hull", hull, truth, test_cams, time.perf_counter() - t)
-            )
+            rows.append(_row(model, k, "visual hull", hull, truth, test_cams,
+                             time.perf_counter() - t, cpu=time.process_time() - c))  # fmt: skip
             meshes[(model, k, "visual hull")] = hull
+            _report(rows[-1])
             for rule in cfg["rules"]:
                 t = time.perf_counter()
-                r = morph(shapes.sphere(cfg["source_subdivisions"]), views, normalize=False,
-                          iterations=cfg["iterations"], combine=rule, save=None)  # fmt: skip
+                c = time.process_time()
+                r = recover(views, cfg["stages"][model], rule, cfg["strategy_options"])
                 label = f"otsil ({rule})"
                 rows.append(_row(model, k, label, r.mesh, truth, test_cams,
-                                 time.perf_counter() - t, train_iou=r.iou[-1]))  # fmt: skip
+                                 time.perf_counter() - t, train_iou=r.iou[-1],
+                                 cpu=time.process_time() - c))  # fmt: skip
                 meshes[(model, k, label)] = r.mesh
-                print(f"{model} K={k:2d} {label:14s} held-out IoU {rows[-1]['held_out_iou']:.3f} "
-                      f"Chamfer {rows[-1]['chamfer']:.4f}")  # fmt: skip
+                _report(rows[-1])
+    totals = {
+        "seconds": time.perf_counter() - start,
+        "cpu_seconds": time.process_time() - start_cpu,
+    }
     with atomic_path(out / "shape_from_silhouettes.json", overwrite=True) as tmp:
-        tmp.write_text(json.dumps({"config": cfg, "rows": rows}, indent=1))
+        tmp.write_text(json.dumps({"config": cfg, "rows": rows, **totals}, indent=1))
     _write_csv(rows, out / "shape_from_silhouettes.csv")
     _plot(rows, out / "held_out_iou.png")
     _figure(meshes, cfg, out / "recovered.png")
-    return {"rows": rows}
+    return {"rows": rows, **totals}
 
 
-def _row(model, k, method, mesh, truth, cams, seconds, train_iou=float("nan")):
+def _report(row) -> None:
+    print(f"{row['model']} K={row['views']:2d} {row['method']:14s} held-out IoU "
+          f"{row['held_out_iou']:.3f} Chamfer {row['chamfer']:.4f} "
+          f"({row['seconds']:.0f} s, {row['cpu_seconds']:.0f} s CPU)", flush=True)  # fmt: skip
+
+
+def _row(model, k, method, mesh, truth, cams, seconds, train_iou=float("nan"), cpu=float("nan")):
     return {
         "model": model, "views": k, "method": method,
         "held_out_iou": evaluate(mesh, truth, cams),
         "chamfer": chamfer_distance(mesh, truth),
-        "train_iou": float(train_iou), "seconds": seconds,
+        "train_iou": float(train_iou), "seconds": seconds, "cpu_seconds": cpu,
     }  # fmt: skip
 
 
