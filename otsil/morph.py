@@ -192,7 +192,7 @@ def morph(
         mask (array or image file; its size sets the evaluation resolution).
         A list of pairs gives several views (shape from silhouettes): each
         view's velocity is estimated on its own and the views are combined
-        per vertex by ``combine`` (see :func:`otsil.multiview.view_weights`);
+        per vertex by ``combine`` (see :func:`otsil.multiview.combine_velocities`);
         the IoU is the mean over views.
     camera : Camera, optional
         Defaults to :meth:`Camera.default` at ``resolution`` (single view).
@@ -219,8 +219,9 @@ def morph(
         ``callback(record, mesh)`` after each iteration; returning True stops.
     progress : bool
         Show a progress bar.
-    combine : {"rim", "mean"}
-        How several views' velocities are combined (ignored for one view).
+    combine : {"rim", "facing", "mean"}
+        How several views' velocities are combined (ignored for one view); see
+        :func:`otsil.multiview.combine_velocities`.
 
     Returns
     -------
