@@ -141,12 +141,13 @@ def run_one(name, solver):
     a = np.full(len(x), 1 / len(x))
     b = np.full(len(y), 1 / len(y))
     out = {}
-    if solver in ("auto", "auto_source_cell", "reference_finest"):
+    if solver in ("auto", "auto_source_cell", "auto_relative_blur", "reference_finest"):
         from otsil.multiscale import solve_multiscale
 
         kw = {
             "auto": {},
             "auto_source_cell": dict(source_cell=2.0),
+            "auto_relative_blur": dict(relative_blur=0.05),
             "reference_finest": dict(blur=0.5, tol=1e-3, max_iter=3000, relative_blur=0.0),
         }[solver]
         if p == 1:
@@ -212,7 +213,8 @@ def main():
         exact_ok = len(x) * len(y) <= (10500**2 if not args.quick else 3000**2)
         ref_solver = "emd" if exact_ok else "reference_finest"
         ref = subprocess_run(name, ref_solver, 900)
-        solvers = ["auto"] + (["auto_source_cell"] if name.startswith("px_px_") else [])
+        solvers = ["auto", "auto_relative_blur"]
+        solvers += ["auto_source_cell"] if name.startswith("px_px_") else []
         if len(x) * len(y) <= 10500**2:
             solvers.append("pot_sinkhorn")
         for solver in solvers:
@@ -255,7 +257,9 @@ def main():
         "includes waiting for a core. otsil rows return cost and gradient, not the plan "
         "(`return_plan=False`, as the deformation loop does; an entropic plan at a few pixels' "
         "blur on 3·10⁵ points has 10⁷–10⁸ entries). GeomLoss is compared in its own section "
-        "(`bench_geomloss`). `auto_source_cell` = `auto` with `source_cell=2` (the "
+        "(`bench_geomloss`). `auto_relative_blur` = `auto` with "
+        "`relative_blur=0.05` (the blur stops at 5% of the current W2). `auto_source_cell` = "
+        "`auto` with `source_cell=2` (the "
         "dense source kept on 2 px cells at the final blur, each pixel taking its cell's "
         "barycentre).",
         "",

@@ -409,7 +409,7 @@ def solve_multiscale(
     inner_iter: int = 300,
     omega: float = 1.6,
     target_cell: float | None = None,
-    relative_blur: float = 0.05,
+    relative_blur: float = 0.0,
     source_cell: float = 0.0,
     warm_start: MultiscaleState | None = None,
     return_plan: bool = True,
@@ -465,12 +465,12 @@ def solve_multiscale(
         smoothed-gradient cosine ≥ 0.9999 of the unbinned solve.
     relative_blur : float
         Stop the ε-scaling early, at the first blur ``σ ≤ relative_blur · W̃``
-        where ``W̃`` is the W_p of the latest level's plan (0: always go down
-        to ``blur``). Mass that travels far needs no fine blur: the entropic
-        bias relative to the cost is about (σ/W)², so the default 0.05 keeps
-        it near 0.25% (measured +0.2% on shapes 85 px apart, where it halves
-        the time). Near convergence W is small and ``blur`` rules. The ε used
-        is reported as ``epsilon``.
+        where ``W̃`` is the W_p of the latest level's plan (0, the default:
+        always go down to ``blur``). Mass that travels far needs no fine blur:
+        the entropic bias of the cost relative to itself is about (σ/W)², so
+        0.05 keeps it near 0.25% (measured +0.2% on shapes 85 px apart, where
+        it halves the time), but each sample's barycentre is then blurred by
+        σ, coarser than ``blur``. The ε used is reported as ``epsilon``.
     source_cell : float
         As ``target_cell`` for the source, default 0 (the source's points); at
         most the target's cell. For dense sources such as pixel sets: each

@@ -239,3 +239,16 @@ def test_binned_source_is_a_coupling_close_to_the_points_solve():
     assert points.cost < binned.cost < points.cost + 1.0
     cos = _cos(_smoothed_field(x, binned.gradient, 96), _smoothed_field(x, points.gradient, 96))
     assert cos > 0.999
+
+
+def test_relative_blur_stops_early_and_stays_close():
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0, 40, (1500, 2))
+    y = rng.uniform(0, 40, (1700, 2)) + [150.0, 90.0]  # far apart: W2 ≈ 175 px
+    full = solve_multiscale(x, None, y, None, blur=1.0)
+    early = solve_multiscale(x, None, y, None, blur=1.0, relative_blur=0.05)
+    assert full.epsilon == pytest.approx(1.0)
+    assert early.epsilon > 16.0  # stopped at a blur of several pixels
+    assert early.iterations < full.iterations
+    assert early.cost == pytest.approx(full.cost, rel=0.01)
+    assert _cos(early.gradient.ravel(), full.gradient.ravel()) > 0.999
