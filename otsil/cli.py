@@ -100,10 +100,7 @@ def cmd_morph(args: argparse.Namespace) -> int:
         f"IoU {first.iou:.4f} -> {last.iou:.4f} after {last.iteration} iterations "
         f"({result.stopped}); outputs in {out}"
     )
-    if result.stopped == "nan":
-        print(f"otsil: error: {result.message}; the last good mesh is saved", file=sys.stderr)
-        return 1
-    return 130 if result.stopped == "interrupted" else 0
+    return _exit_status(result)
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -256,10 +253,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
         f"IoU to the edit {first.iou:.4f} -> {last.iou:.4f} after {last.iteration} iterations "
         f"({result.stopped}); {len(frames)} frames and animation.gif in {out}"
     )
-    if result.stopped == "nan":
-        print(f"otsil: error: {result.message}; the last good mesh is saved", file=sys.stderr)
-        return 1
-    return 130 if result.stopped == "interrupted" else 0
+    return _exit_status(result)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -414,6 +408,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("otsil: interrupted", file=sys.stderr)
         return 130
+
+
+def _exit_status(result) -> int:
+    """0, or 1 after a NaN (the last good mesh is saved), or 130 after Ctrl-C."""
+    if result.stopped == "nan":
+        print(f"otsil: error: {result.message}; the last good mesh is saved", file=sys.stderr)
+        return 1
+    return 130 if result.stopped == "interrupted" else 0
 
 
 def _one_line(exc: BaseException) -> str:

@@ -284,14 +284,19 @@ def _slopes(sup: _Support, kern, x, y, a, b, p: int):
     return sx, sy
 
 
-def _refine(sup, f, g, src_c, tgt_c, src, tgt, p, eps_c, eps, truncate):
-    """Carry the support and potentials one level down (coarse ``*_c`` to fine)."""
+def _converged_coarse(sup, f, g, src_c, tgt_c, p, eps_c, truncate):
+    """The coarse level's support pruned under its converged plan, and the Taylor slopes."""
     kern = sup.kernel(f, g, eps_c)
     keep = _keep(sup, kern.data, src_c.a, tgt_c.a, truncate)
     if not keep.all():
         sup = sup.select(keep)
         kern = sp.csr_matrix((kern.data[keep], sup.indices, sup.indptr), shape=sup.shape)
-    sx, sy = _slopes(sup, kern, src_c.x, tgt_c.x, src_c.a, tgt_c.a, p)
+    return (sup, *_slopes(sup, kern, src_c.x, tgt_c.x, src_c.a, tgt_c.a, p))
+
+
+def _refine(sup, f, g, src_c, tgt_c, src, tgt, p, eps_c, eps, truncate):
+    """Carry the support and potentials one level down (coarse ``*_c`` to fine)."""
+    sup, sx, sy = _converged_coarse(sup, f, g, src_c, tgt_c, p, eps_c, truncate)
     sptr, tptr = src_c.child_ptr, tgt_c.child_ptr
     scnt, tcnt = np.diff(sptr), np.diff(tptr)
     spar = np.repeat(np.arange(len(scnt)), scnt)
@@ -337,12 +342,7 @@ def _refine_source(sup, f, g, src_c, tgt_c, src, p, eps_c, eps, truncate):
     ``exp(−truncate)`` of its best, as the coarse plan kept them), its potential
     the parent's Taylor expansion followed by one exact c-transform.
     """
-    kern = sup.kernel(f, g, eps_c)
-    keep = _keep(sup, kern.data, src_c.a, tgt_c.a, truncate)
-    if not keep.all():
-        sup = sup.select(keep)
-        kern = sp.csr_matrix((kern.data[keep], sup.indices, sup.indptr), shape=sup.shape)
-    sx, _ = _slopes(sup, kern, src_c.x, tgt_c.x, src_c.a, tgt_c.a, p)
+    sup, sx, _ = _converged_coarse(sup, f, g, src_c, tgt_c, p, eps_c, truncate)
     # the children's partners lie within the parent's at the new ε, with a margin for their
     # offsets from the parent (a narrower set than the parent's own at eps_c)
     near = _keep(sup, sup.kernel(f, g, eps).data, src_c.a, tgt_c.a, _MID_MARGIN * truncate)
