@@ -35,16 +35,20 @@ import otsil  # noqa: E402
 from otsil.morph import STAGES  # noqa: E402
 from otsil.strategies import Pixels  # noqa: E402
 
-#: name → Pixels options; the first is the paper's method
+#: name → Pixels options, spelled out in full; the first row is the paper's method (the default)
 VARIANTS = {
-    "paper": {},
-    "moving": {"average": "moving"},
-    "relay": {"plan": "relay"},
-    "relay+moving": {"plan": "relay", "average": "moving"},
-    "p2": {"p": 2},
-    "render128": {"resolution": 128},
-    "render512": {"resolution": 512},
+    "paper (default)": {"p": 1, "average": "all"},
+    "moving": {"p": 1, "average": "moving"},
+    "sum": {"p": 1, "average": "sum"},
+    "relay": {"p": 1, "average": "all", "plan": "relay"},
+    "relay+moving": {"p": 1, "average": "moving", "plan": "relay"},
+    "render128": {"p": 1, "average": "all", "resolution": 128},
+    "p2": {"p": 2, "average": "all"},
+    "p2+sum (pixels-w2)": {"p": 2, "average": "sum"},
+    "p2+sum+render128": {"p": 2, "average": "sum", "resolution": 128},
 }
+#: cache rows written under earlier names
+ALIASES = {"paper": "paper (default)", "p2+sum": "p2+sum (pixels-w2)"}
 CHECKPOINTS = (10, 25, 50, 100, 200)
 
 
@@ -85,7 +89,8 @@ def table(rows: list[dict]) -> str:
         "",
         "Both normalised, front view, Large Steps defaults (λ = 19, lr = 0.3). Variants are "
         "`otsil.strategies.Pixels` options; *paper* is Eq. 10 with the W1 solver's own plan "
-        "(the overlap's shared mass kept in place). Acceptance: IoU ≥ 0.8 by 50 and "
+        "(the overlap's shared mass kept in place) with face means, the default `Pixels()`; "
+        "*p2+sum* is `PixelsW2` (`pixels-w2`). Acceptance: IoU ≥ 0.8 by 50 and "
         "≥ 0.95 by 200. Seconds per iteration: wall (CPU) over the whole run, shared machine; "
         "*sample / transport / lift* are medians of wall time.",
         "",
@@ -125,7 +130,8 @@ def main():
         for line in args.cache.read_text().splitlines():
             r = json.loads(line)
             if r["res"] == args.res and r["iters"] == args.iters:
-                rows[r["name"]] = r  # the latest run of each variant
+                name = ALIASES.get(r["name"], r["name"])
+                rows[name] = {**r, "name": name, "options": VARIANTS[name]}  # the latest run
     order = [n for n in VARIANTS if n in rows]
     write_section("bench_pixels", table([rows[n] for n in order]))
 

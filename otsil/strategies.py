@@ -42,6 +42,7 @@ __all__ = [
     "Vertices",
     "Centroids",
     "Pixels",
+    "PixelsW2",
     "STRATEGIES",
     "make_strategy",
     "VelocityEstimate",
@@ -347,7 +348,13 @@ class _PixelFragments:
 
 @dataclass(frozen=True)
 class Pixels(Strategy):
-    """Pixel centres of the rendered source silhouette, uniform mass, p = 1 (Eq. 9–10).
+    """Pixel centres of the rendered source silhouette, uniform mass (Eq. 9–10).
+
+    The defaults are the paper's (W1, p = 1) with face means. On Armadillo →
+    Suzanne at 1024² they pass IoU 0.8 early and then plateau near 0.8; ``p=2,
+    average="sum"`` (:class:`PixelsW2`, registered as ``"pixels-w2"``) meets
+    issue 6's acceptance there: IoU 0.904 at 50 and 0.968 at 200 against 0.782
+    and 0.806 (``benchmarks/bench_pixels.py``).
 
     Parameters
     ----------
@@ -362,8 +369,11 @@ class Pixels(Strategy):
         are always given in the camera's pixel units, so they compare with
         its target (see :meth:`velocity` for how the target is pooled).
     p : {1, 2}
-        Cost exponent: 1 is the paper's (Eq. 10 uses ∇W¹); 2 transports the
-        same samples quadratically (unique plan, barycentric velocities).
+        Cost exponent. 1 is the paper's (Eq. 10 uses ∇W¹): each pixel outside
+        the overlap moves at unit speed, whatever its distance, and at the
+        plateau (IoU ≈ 0.8) the lifted W1 velocity no longer lowers W1. 2
+        transports the same samples quadratically: a unique plan and
+        barycentric velocities ŷᵢ − xᵢ that shrink as the shapes meet.
     plan : {"solver", "relay"}
         Which W1 subgradient to lift (p = 1 only; the W1 plan is not unique
         where the silhouettes overlap). ``"solver"``: the plan the solver
@@ -380,17 +390,23 @@ class Pixels(Strategy):
         moving ones. ``"sum"``: Eq. 10 as printed — a face's velocity is the
         sum over the pixels in its cone and each vertex divides the sum over
         its faces by |T|, all its adjacent faces; like the chain rule, a face
-        then weighs by the number of pixels it covers.
+        then weighs by the number of pixels it covers (stretched faces, such
+        as a fin of surface spanning a concavity of the target, get pulled
+        harder), and a uniform image motion no longer lifts to that motion;
+        the velocity's size grows with the pixels per face, which the
+        scale-free Large Steps and Adam steps ignore but plain gradient
+        descent does not.
 
     Notes
     -----
     Lifting (Eq. 10): every face whose projection contains a silhouette
     pixel's centre — front and back alike, from the rasterizer's fragments —
-    receives that pixel's backprojected vector; each face averages what it
-    received; each vertex averages over those of its adjacent faces that
-    received anything. A vertex none of whose faces covers a pixel centre
-    (tiny or edge-on faces) gets zero velocity; a regularised integrator
-    (Large Steps) carries it along with its neighbours.
+    receives that pixel's backprojected vector; each face pools what it
+    received (mean or sum); each vertex averages over its adjacent faces (those
+    that received anything, or all of them with ``"sum"``). A vertex none of
+    whose faces covers a pixel centre (tiny or edge-on faces) gets zero
+    velocity; a regularised integrator (Large Steps) carries it along with its
+    neighbours.
 
     *Relay plan.* If a segment of an optimal W1 plan carries mass w from
     x_k to y_l and passes through the source pixel x_i (whose own mass a_i the
@@ -580,6 +596,22 @@ class Pixels(Strategy):
             (data.ravel(), indices.ravel(), indptr), shape=(3 * n_v, 3 * n_f)
         )
         return aslinearoperator(to_vertices) @ aslinearoperator(to_faces)
+
+
+@dataclass(frozen=True)
+class PixelsW2(Pixels):
+    """Pixel samples transported with W2, pooled by Eq. 10 as printed (face sums).
+
+    :class:`Pixels` with ``p=2, average="sum"``, registered as ``"pixels-w2"``
+    (``otsil.morph(..., strategy="pixels-w2")``): the variant that meets
+    issue 6's acceptance on Armadillo → Suzanne at 1024² with Large Steps
+    (IoU 0.828 / 0.904 / 0.968 at 10 / 50 / 200). Use it with a scale-free
+    integrator (Large Steps, Adam): its velocities are not in pixel units.
+    """
+
+    name: ClassVar[str] = "pixels-w2"
+    p: int = 2
+    average: Literal["all", "moving", "sum"] = "sum"
 
 
 def _relay_gradient(frags: _PixelFragments, masses: np.ndarray, y: np.ndarray, plan) -> np.ndarray:

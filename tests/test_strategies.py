@@ -97,6 +97,7 @@ def _moved_projection(mesh, camera, velocity, h):
     return (after - before) / h
 
 
+# the mean pooling of "pixels" reproduces uniform motions; "pixels-w2" (sum pooling) does not
 @pytest.mark.parametrize("name", ["vertices", "centroids", "pixels"])
 def test_uniform_translation_lifts_to_that_translation_orthographic(name):
     rng = np.random.default_rng(3)
@@ -130,7 +131,7 @@ def test_uniform_translation_lifts_to_that_translation_perspective(name):
 
 @settings(max_examples=20, deadline=None)
 @given(
-    name=st.sampled_from(["vertices", "centroids", "pixels"]),
+    name=st.sampled_from(["vertices", "centroids", "pixels", "pixels-w2"]),
     lift=st.sampled_from(["pinv", "transpose"]),
     seed=st.integers(0, 2**31 - 1),
     alpha=st.floats(-3, 3),
@@ -231,7 +232,7 @@ def test_pixel_lift_reaches_every_face_in_the_visual_cone():
 def test_pixel_vertex_velocity_is_mean_of_adjacent_face_velocities():
     mesh = two_layer_mesh()
     camera = Camera.look_at((0.1, 0.2, 3), fov=40, resolution=20)
-    strategy = Pixels(resolution=None)
+    strategy = Pixels(resolution=None, average="all")
     s = strategy.sample(mesh, camera)
     rng = np.random.default_rng(1)
     u = rng.normal(size=(s.n, 2))
@@ -263,6 +264,10 @@ def test_pixel_vertex_velocity_is_mean_of_adjacent_face_velocities():
 def test_registry_and_bad_names():
     assert {"pixels", "vertices", "centroids"} <= set(STRATEGIES)
     assert make_strategy("vertices").p == 2 and make_strategy("pixels").p == 1
+    px = make_strategy("pixels")
+    assert (px.average, px.plan) == ("all", "solver")  # the paper's
+    w2 = make_strategy("pixels-w2")
+    assert (w2.p, w2.average, w2.plan) == (2, "sum", "solver")
     with pytest.raises(ValueError, match="unknown strategy"):
         make_strategy("voxels")
     with pytest.raises(ValueError, match="lift must be"):
@@ -453,8 +458,8 @@ def test_pixel_sum_pooling_is_eq10_as_printed():
     got = (s.lift @ u.ravel()).reshape(-1, 3)
     np.testing.assert_allclose(got, expected, rtol=1e-8, atol=1e-12)
     # and it is not the mean rule: faces covering several pixels weigh more
-    mean = (Pixels(resolution=None).sample(mesh, camera).lift @ u.ravel()).reshape(-1, 3)
-    assert not np.allclose(got, mean)
+    mean = Pixels(resolution=None, average="all").sample(mesh, camera).lift @ u.ravel()
+    assert not np.allclose(got, mean.reshape(-1, 3))
 
 
 def test_pixels_p2_transports_the_same_samples_quadratically():
