@@ -291,7 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--views", help="JSON file of several views (cameras and mask images), instead of TARGET"
     )
-    p.add_argument("--combine", default="rim", help="how views combine: rim or mean")
+    p.add_argument("--combine", default="rim", help="how views combine: rim, facing or mean")
     p.add_argument(
         "--strategy",
         default="centroids",
