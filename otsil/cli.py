@@ -17,7 +17,7 @@ __all__ = ["main"]
 
 USER_ERRORS = (ValueError, TypeError, OSError)
 #: Large Steps step size of ``otsil animate``: an edit moves a part a little, and the library
-#: default (0.3, for metamorphoses) makes the pixel strategy overshoot (docs/results/animation.md).
+#: default (0.3, for metamorphoses) makes the pixel strategy overshoot (docs/results.md, animation).
 ANIMATE_LR = 0.01
 
 

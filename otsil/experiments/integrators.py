@@ -82,7 +82,7 @@ def run(out, quick: bool = False) -> dict:
 
 def _options(strategy: str) -> dict | None:
     # the pixel strategy renders at the camera's resolution: a coarser render pools the
-    # target onto its grid, and the W1 velocities then never settle (docs/results/animation.md)
+    # target onto its grid, and the W1 velocities then never settle (docs/results.md, animation)
     return {"resolution": None} if strategy == "pixels" else None
 
 
