@@ -247,8 +247,8 @@ def main():
             rows.append(row)
             print(row, flush=True)
     lines = [
-        "Multiscale OT (`otsil.multiscale.solve_multiscale`, the `auto` solver) vs POT and "
-        "GeomLoss, p as stated, positions in pixels. Reference: `emd` = POT exact on the full "
+        "Multiscale OT (`otsil.multiscale.solve_multiscale`, the `auto` solver) vs POT, p as "
+        "stated, positions in pixels. Reference: `emd` = POT exact on the full "
         "sets; `reference_finest` = the multiscale solver at blur 0.5 px, tol 1e-3. `cos` is "
         "the gradient cosine after a 1.5 px Gaussian on the pixel grid (raw for the warm row, "
         "whose reference is computed at the moved source). Peak memory is the subprocess's "
