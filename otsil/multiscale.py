@@ -153,6 +153,13 @@ def _pyramid(x: np.ndarray, a: np.ndarray, sizes: list[float], origin: np.ndarra
     return _Pyramid(levels, order if top > 0 else np.arange(len(x)))
 
 
+def _bounds(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-coordinate minimum and maximum of (N, 2) points (column by column: ``min(0)``
+    on a C-ordered (N, 2) array reduces two values at a time and is ~10× slower)."""
+    cols = (x[:, 0], x[:, 1])
+    return np.array([c.min() for c in cols]), np.array([c.max() for c in cols])
+
+
 def _ragged_arange(starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
     """Concatenation of ``arange(s, s + l)`` over the pairs ``(starts, lens)``."""
     offsets = np.cumsum(lens) - lens
@@ -269,34 +276,39 @@ def _log_safe(v: np.ndarray) -> np.ndarray:
     return out
 
 
-def _slopes(sup: _Support, kern, x, y, a, b, p: int):
-    """Gradient per unit mass of each side's potential under the plan ``kern`` (Taylor slopes)."""
-    kb = kern @ b
-    ka = kern.T @ a
+def _slopes(sup: _Support, plan: sp.csr_matrix, x, y, p: int):
+    """Gradient per unit mass of each side's potential under ``plan`` (Taylor slopes)."""
+    pt = plan.T
+    rs = plan @ np.ones(sup.shape[1])
+    cs = pt @ np.ones(sup.shape[0])
     if p == 2:
-        ybar = (kern @ (b[:, None] * y)) / kb[:, None]
-        xbar = (kern.T @ (a[:, None] * x)) / ka[:, None]
-        return 2.0 * (x - ybar), 2.0 * (y - xbar)
-    w = np.divide(kern.data, sup.cost, out=np.zeros_like(sup.cost), where=sup.cost > 0)
+        return 2.0 * (x - (plan @ y) / rs[:, None]), 2.0 * (y - (pt @ x) / cs[:, None])
+    w = np.divide(plan.data, sup.cost, out=np.zeros_like(sup.cost), where=sup.cost > 0)
     unit = sp.csr_matrix((w, sup.indices, sup.indptr), shape=sup.shape)
-    sx = (x * (unit @ b)[:, None] - unit @ (b[:, None] * y)) / kb[:, None]
-    sy = (y * (unit.T @ a)[:, None] - unit.T @ (a[:, None] * x)) / ka[:, None]
+    sx = (x * (unit @ np.ones(sup.shape[1]))[:, None] - unit @ y) / rs[:, None]
+    sy = (y * (unit.T @ np.ones(sup.shape[0]))[:, None] - unit.T @ x) / cs[:, None]
     return sx, sy
 
 
-def _converged_coarse(sup, f, g, src_c, tgt_c, p, eps_c, truncate):
-    """The coarse level's support pruned under its converged plan, and the Taylor slopes."""
-    kern = sup.kernel(f, g, eps_c)
-    keep = _keep(sup, kern.data, src_c.a, tgt_c.a, truncate)
+def _converged_coarse(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate):
+    """The coarse level's support pruned under its converged plan, and the Taylor slopes.
+
+    ``plan`` is the Sinkhorn plan's data on ``sup``, or None after a refinement
+    (then the kernel of ``f``, ``g`` at ``eps_c`` scaled by the masses stands in).
+    """
+    if plan is None:
+        plan = _weighted(sup, sup.kernel(f, g, eps_c).data, src_c.a, tgt_c.a)
+    keep = _keep(sup, plan, truncate)
     if not keep.all():
         sup = sup.select(keep)
-        kern = sp.csr_matrix((kern.data[keep], sup.indices, sup.indptr), shape=sup.shape)
-    return (sup, *_slopes(sup, kern, src_c.x, tgt_c.x, src_c.a, tgt_c.a, p))
+        plan = plan[keep]
+    P = sp.csr_matrix((plan, sup.indices, sup.indptr), shape=sup.shape)
+    return (sup, *_slopes(sup, P, src_c.x, tgt_c.x, p))
 
 
-def _refine(sup, f, g, src_c, tgt_c, src, tgt, p, eps_c, eps, truncate):
+def _refine(sup, plan, f, g, src_c, tgt_c, src, tgt, p, eps_c, eps, truncate):
     """Carry the support and potentials one level down (coarse ``*_c`` to fine)."""
-    sup, sx, sy = _converged_coarse(sup, f, g, src_c, tgt_c, p, eps_c, truncate)
+    sup, sx, sy = _converged_coarse(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate)
     sptr, tptr = src_c.child_ptr, tgt_c.child_ptr
     scnt, tcnt = np.diff(sptr), np.diff(tptr)
     spar = np.repeat(np.arange(len(scnt)), scnt)
@@ -316,7 +328,7 @@ def _refine(sup, f, g, src_c, tgt_c, src, tgt, p, eps_c, eps, truncate):
     )
     mid.cost = _cost(src.x, tgt_c.x, mid.rows, mid.indices, p)
     kmid = mid.kernel(fbar, g, eps)
-    mid = mid.select(_keep(mid, kmid.data, src.a, tgt_c.a, _MID_MARGIN * truncate))
+    mid = mid.select(_keep(mid, _weighted(mid, kmid.data, src.a, tgt_c.a), _MID_MARGIN * truncate))
     # step 2: expand the kept coarse targets into their children
     lens = tcnt[mid.indices]
     cl = np.concatenate([[0], np.cumsum(lens)])
@@ -330,22 +342,23 @@ def _refine(sup, f, g, src_c, tgt_c, src, tgt, p, eps_c, eps, truncate):
     dg = -eps * _log_safe(kern.T @ src.a)
     # keep a pair if its plan weight is within exp(−truncate) of its row's or its column's
     # largest (the potential updates are per-row/per-column constants, so K decides)
-    keep = _keep(fine, kern.data, src.a, tgt.a, truncate)
+    keep = _keep(fine, _weighted(fine, kern.data, src.a, tgt.a), truncate)
     del kern
     return fine.select(keep), fbar + df, gbar + dg
 
 
-def _refine_source(sup, f, g, src_c, tgt_c, src, p, eps_c, eps, truncate):
+def _refine_source(sup, plan, f, g, src_c, tgt_c, src, p, eps_c, eps, truncate):
     """Carry the source side one level down, the target level staying as it is.
 
     Each fine source point takes its parent's partners (pruned to those within
     ``exp(−truncate)`` of its best, as the coarse plan kept them), its potential
     the parent's Taylor expansion followed by one exact c-transform.
     """
-    sup, sx, _ = _converged_coarse(sup, f, g, src_c, tgt_c, p, eps_c, truncate)
+    sup, sx, _ = _converged_coarse(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate)
     # the children's partners lie within the parent's at the new ε, with a margin for their
     # offsets from the parent (a narrower set than the parent's own at eps_c)
-    near = _keep(sup, sup.kernel(f, g, eps).data, src_c.a, tgt_c.a, _MID_MARGIN * truncate)
+    near = _weighted(sup, sup.kernel(f, g, eps).data, src_c.a, tgt_c.a)
+    near = _keep(sup, near, _MID_MARGIN * truncate)
     if not near.all():
         sup = sup.select(near)
     scnt = np.diff(src_c.child_ptr)
@@ -359,26 +372,37 @@ def _refine_source(sup, f, g, src_c, tgt_c, src, p, eps_c, eps, truncate):
     fine.cost = _cost(src.x, tgt_c.x, rows, cols, p)
     kern = fine.kernel(fbar, g, eps)
     fbar -= eps * _log_safe(kern @ tgt_c.a)
-    return fine.select(_keep(fine, kern.data, src.a, tgt_c.a, _MID_MARGIN * truncate)), fbar, g
+    keep = _keep(fine, _weighted(fine, kern.data, src.a, tgt_c.a), _MID_MARGIN * truncate)
+    return fine.select(keep), fbar, g
 
 
-def _keep(sup: _Support, kdata, a, b, truncate: float) -> np.ndarray:
-    """Pairs whose plan weight is within exp(−truncate) of their row's or column's largest.
+def _keep(sup: _Support, w: np.ndarray, truncate: float) -> np.ndarray:
+    """Pairs whose plan weight ``w`` is within exp(−truncate) of their row's or column's largest.
 
-    Potential updates are per-row or per-column constants, so the kernel alone
-    decides. Written to hold few pattern-sized temporaries at once (memory peak).
+    Potential updates are per-row or per-column constants, so a kernel scaled by
+    the masses (``a_i K_ij b_j``) decides as well as the plan. Written to hold few
+    pattern-sized temporaries at once (memory peak).
     """
     cut = np.exp(-truncate)
-    w = b[sup.indices]
-    w *= kdata
     rmax = np.maximum.reduceat(w, sup.indptr[:-1])
     keep = w >= np.repeat(cut * rmax, np.diff(sup.indptr))
-    w = a[sup.rows]
-    w *= kdata
-    cmax = np.zeros(len(b))
+    cmax = np.zeros(sup.shape[1])
     np.maximum.at(cmax, sup.indices, w)
     keep |= w >= (cut * cmax)[sup.indices]
     return keep
+
+
+def _weighted(sup: _Support, kdata: np.ndarray, a, b) -> np.ndarray:
+    """``a_i K_ij b_j`` on the pattern (the plan of the kernel's scalings, for :func:`_keep`).
+
+    Zero masses count as tiny positive ones, so that a massless row or column is
+    still pruned by its own kernel rather than kept whole.
+    """
+    a, b = (np.where(m > 0, m, 1e-12 * m.max()) if m.min() <= 0 else m for m in (a, b))
+    w = b[sup.indices]
+    w *= kdata
+    w *= a[sup.rows]
+    return w
 
 
 def _schedule(diameter: float, blur: float, scaling: float, cell: float) -> list[float]:
@@ -400,7 +424,7 @@ def solve_multiscale(
     tol: float = 1e-2,
     blur: float = 1.0,
     scaling: float = 0.5,
-    truncate: float = 6.0,
+    truncate: float | None = None,
     cell: float = 2.0,
     coarsening: float = 2.0,
     dense_size: int = 400,
@@ -434,9 +458,12 @@ def solve_multiscale(
         the exact W_p^p as σ → 0, at the price of more iterations.
     scaling : float
         Factor by which σ shrinks per ε-scaling step (GeomLoss' ``scaling``).
-    truncate : float
-        Pairs whose plan weight is below ``exp(−truncate)`` times their row's
-        largest and their column's total are dropped from the kernel.
+    truncate : float, optional
+        Pairs whose plan weight is below ``exp(−truncate)`` times both their row's
+        and their column's largest are dropped from the kernel. Default 5 for
+        p = 2 (measured on ``bench_transport``: 20% faster than 6, cost and
+        gradient as close to the reference), 6 for p = 1, whose exponential
+        kernel needs the wider support to converge at sub-pixel blurs.
     cell : float
         Cell size in pixels of the finest grid level above the points; each
         coarser level doubles it.
@@ -507,6 +534,8 @@ def solve_multiscale(
     t0 = time.perf_counter()
     if p not in (1, 2):
         raise ValueError(f"p must be 1 or 2, got {p}")
+    if truncate is None:
+        truncate = 5.0 if p == 2 else 6.0
     for name, val in (("tol", tol), ("blur", blur), ("cell", cell), ("truncate", truncate)):
         if not (np.isfinite(val) and val > 0):
             raise ValueError(f"{name} must be a positive number, got {val!r}")
@@ -520,14 +549,14 @@ def solve_multiscale(
         )
     x, a = check_distribution(x, a, "source")
     y, b = check_distribution(y, b, "target")
-    lo = np.floor(np.minimum(x.min(0), y.min(0)))
-    hi = np.maximum(x.max(0), y.max(0))
+    (xlo, xhi), (ylo, yhi) = _bounds(x), _bounds(y)
+    lo, hi = np.floor(np.minimum(xlo, ylo)), np.maximum(xhi, yhi)
     diameter = max(float(np.hypot(*(hi - lo))), blur)
     target = _reusable_target(warm_start, y, b, cell)
     if target is None:
-        target = _build_target(y, b, cell, lo, hi, diameter, dense_size)
+        target = _build_target(y, b, cell, np.floor(ylo), lo, hi, diameter, dense_size)
     sizes, tgt = target.sizes, target.pyramid
-    src = _pyramid(x, a, sizes, np.floor(x.min(0)))
+    src = _pyramid(x, a, sizes, np.floor(xlo))
     top = len(sizes)
     level, iters, eps_prev = top, 0, None
     g_levels: list = [None] * (top + 1)
@@ -536,6 +565,7 @@ def solve_multiscale(
     g = np.zeros(len(tgt.levels[top].x))
     sigmas = _schedule(diameter, blur, scaling, cell / coarsening)
     w_est = 0.0  # W_p of the latest level's plan, for the relative_blur stopping rule
+    data = None  # the latest plan's data on ``sup`` (None until the first solve)
     for k, sigma in enumerate(sigmas):
         eps = sigma**p
         last = k == len(sigmas) - 1 or sigma <= relative_blur * w_est
@@ -549,6 +579,7 @@ def solve_multiscale(
         while level > want:
             sup, f, g = _refine(
                 sup,
+                data,
                 f,
                 g,
                 src.levels[level],
@@ -561,11 +592,13 @@ def solve_multiscale(
                 truncate,
             )
             level -= 1
+            data = None  # no plan on the refined support until it is solved
             eps_prev = eps
         s_level = level
         while last and s_level > s_last:
             sup, f, g = _refine_source(
                 sup,
+                data,
                 f,
                 g,
                 src.levels[s_level],
@@ -577,6 +610,7 @@ def solve_multiscale(
                 truncate,
             )
             s_level -= 1
+            data = None
             eps_prev = eps
         sa, sb = src.levels[s_level].a, tgt.levels[level].a
         lu, lv, data, err, it = _sinkhorn(
@@ -594,7 +628,8 @@ def solve_multiscale(
         eps_prev = eps
         if last:
             break
-        w_est = float(data @ sup.cost) ** (1 / p)
+        if relative_blur > 0:
+            w_est = float(data @ sup.cost) ** (1 / p)
     return _finish(
         sup,
         data,
@@ -624,11 +659,11 @@ def _reusable_target(ws, y, b, cell) -> _Target | None:
     return ws.target
 
 
-def _build_target(y, b, cell, lo, hi, diameter, dense_size) -> _Target:
+def _build_target(y, b, cell, origin, lo, hi, diameter, dense_size) -> _Target:
     sizes = [cell]
     while max(hi - lo) / sizes[-1] > np.sqrt(dense_size) and 2 * sizes[-1] <= diameter:
         sizes.append(sizes[-1] * 2)
-    return _Target(_pyramid(y, b, sizes, np.floor(y.min(0))), sizes, cell)
+    return _Target(_pyramid(y, b, sizes, origin), sizes, cell)
 
 
 def _cells(pyramid: _Pyramid, level: int):
