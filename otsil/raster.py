@@ -53,7 +53,15 @@ import scipy.sparse as sp
 from otsil.camera import Camera
 from otsil.mesh import Mesh
 
-__all__ = ["Fragments", "Raster", "rasterize", "rasterize_screen"]
+__all__ = [
+    "Fragments",
+    "Raster",
+    "is_closed_oriented",
+    "rasterize",
+    "rasterize_mask",
+    "rasterize_mask_screen",
+    "rasterize_screen",
+]
 
 _EPS = 2.0**-53
 # Shewchuk's bound for the floating-point 2D orientation determinant.
@@ -221,39 +229,20 @@ def rasterize_screen(
     """
     uv, depth, faces, h, w = _check_screen_input(uv, depth, faces, shape, perspective)
     n_faces = len(faces)
-    corners = np.ascontiguousarray(faces.T)  # (3, F): row k holds corner k of every face
-    x3 = np.ascontiguousarray(uv[:, 0])[corners]
-    y3 = np.ascontiguousarray(uv[:, 1])[corners]
-
-    # Rows and columns whose centres lie in each face's bounding box.
-    ymin = np.minimum(np.minimum(y3[0], y3[1]), y3[2])
-    ymax = np.maximum(np.maximum(y3[0], y3[1]), y3[2])
-    xmin = np.minimum(np.minimum(x3[0], x3[1]), x3[2])
-    xmax = np.maximum(np.maximum(x3[0], x3[1]), x3[2])
-    r0 = np.maximum(np.ceil(ymin - 0.5), 0.0)
-    r1 = np.minimum(np.floor(ymax - 0.5), h - 1.0)
-    c0 = np.maximum(np.ceil(xmin - 0.5), 0.0)
-    c1 = np.minimum(np.floor(xmax - 0.5), w - 1.0)
-    keep = np.flatnonzero((r0 <= r1) & (c0 <= c1))
-    x3, y3 = x3[:, keep], y3[:, keep]
-    s = _orient_sign(x3[0], y3[0], x3[1], y3[1], x3[2], y3[2])
-    live = np.flatnonzero(s)
-    keep, x3, y3, s = keep[live], x3[:, live], y3[:, live], s[live]
-    z3 = depth[corners[:, keep]]
+    keep, x3, y3, s, (r0, r1, c0, c1), bbox = _face_setup(uv, faces, h, w)
+    z3 = depth[_cols(faces.T, keep)]
     wv = 1.0 / z3 if perspective else z3  # affine in screen position on each face
-    r0, r1, c0, c1 = (t[keep].astype(np.int64) for t in (r0, r1, c0, c1))
-    bbox = [t[keep] for t in (xmin, xmax, ymin, ymax)]
 
     # Faces whose bounding box holds a single pixel centre (most faces at low
     # resolution) take one exact test; the others are scanned row by row.
     one = (r0 == r1) & (c0 == c1)
     a = np.flatnonzero(one)
-    a = a[_inside_exact(x3[:, a], y3[:, a], s[a], c0[a] + 0.5, r0[a] + 0.5)]
-    wa, ga, gb = _plane_gradient(x3[:, a], y3[:, a], wv[:, a])
+    a = a[_inside_exact(_cols(x3, a), _cols(y3, a), s[a], c0[a] + 0.5, r0[a] + 0.5)]
+    wa, ga, gb = _plane_gradient(_cols(x3, a), _cols(y3, a), _cols(wv, a))
     a_w = wa + ga * (c0[a] + 0.5 - x3[0, a]) + gb * (r0[a] + 0.5 - y3[0, a])
     b = np.flatnonzero(~one)
     b_pixel, b_local, b_w = _span_fragments(
-        x3[:, b], y3[:, b], wv[:, b], s[b], r0[b], r1[b], *(t[b] for t in bbox), h, w
+        _cols(x3, b), _cols(y3, b), _cols(wv, b), s[b], r0[b], r1[b], *(t[b] for t in bbox), h, w
     )
     f_pixel = np.concatenate([r0[a] * w + c0[a], b_pixel])
     f_face = np.concatenate([keep[a], keep[b][b_local]])
@@ -284,12 +273,218 @@ def rasterize_screen(
     return Raster(covered.reshape(h, w), face_id, zbuf.reshape(h, w), frag)
 
 
+def rasterize_mask(mesh: Mesh, camera: Camera, *, closed: bool | None = None) -> np.ndarray:
+    """The silhouette alone: ``rasterize(mesh, camera).mask``, pixel for pixel, faster.
+
+    No depths, face ids or fragments are computed: each (face, row) span
+    adds one at its first column and subtracts one after its last, and a
+    running sum along the rows counts the faces covering each centre.
+
+    On a closed, consistently oriented surface (:func:`is_closed_oriented`)
+    only the faces of one screen orientation (front or back facing) are
+    rasterized. This is exact, self-intersections included: the signed
+    number of faces covering a generic point — the degree of the projection
+    — is zero, because it is zero far away and does not change across a
+    projected edge, whose two directed copies a→b and b→a cancel. So every
+    point covered by some face is covered by faces of both orientations, and
+    the coverage rule decides every centre as a generic point.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    camera : Camera
+    closed : bool, optional
+        Whether ``mesh.faces`` pass :func:`is_closed_oriented`; checked when
+        None (a sort of the 3F edges). Pass the result of one check when
+        rasterizing the same faces many times; a wrong True gives wrong masks.
+
+    Returns
+    -------
+    ndarray, shape (H, W), bool
+
+    Raises
+    ------
+    ValueError
+        If a vertex lies at or behind a perspective camera (from :meth:`Camera.project`).
+
+    Examples
+    --------
+    >>> from otsil import Camera, shapes
+    >>> sphere, cam = shapes.sphere(), Camera.default(64)
+    >>> bool((rasterize_mask(sphere, cam) == rasterize(sphere, cam).mask).all())
+    True
+    """
+    uv, _, shape, _ = screen_input(mesh, camera)
+    return rasterize_mask_screen(uv, mesh.faces, shape, closed=closed)
+
+
+def rasterize_mask_screen(uv, faces, shape: tuple[int, int], *, closed: bool | None = None):
+    """The coverage mask of triangles given by projected vertex positions.
+
+    Equal to ``rasterize_screen(uv, depth, faces, shape).mask`` for any
+    depths; see :func:`rasterize_mask` for ``closed``.
+
+    Parameters
+    ----------
+    uv : array_like, shape (V, 2)
+        Vertex positions in pixels (x right, y down, centres at half-integers).
+    faces : array_like, shape (F, 3)
+        Vertex indices per triangle, either orientation.
+    shape : (H, W)
+        Image size in pixels.
+    closed : bool, optional
+        Whether ``faces`` pass :func:`is_closed_oriented`; checked when None.
+
+    Returns
+    -------
+    ndarray, shape (H, W), bool
+
+    Examples
+    --------
+    >>> uv = [[0.5, 0.5], [4.5, 0.5], [4.5, 4.5], [0.5, 4.5]]
+    >>> int(rasterize_mask_screen(uv, [[0, 1, 2], [0, 2, 3]], (6, 6)).sum())
+    16
+    """
+    uv, _, faces, h, w = _check_screen_input(uv, None, faces, shape, False)
+    if closed is None:
+        closed = is_closed_oriented(faces)
+    elif not isinstance(closed, bool | np.bool_):
+        raise TypeError(f"closed must be True, False or None, got {type(closed).__name__}")
+    _, x3, y3, s, (r0, r1, c0, c1), bbox = _face_setup(uv, faces, h, w, cull=bool(closed))
+    one = (r0 == r1) & (c0 == c1)
+    a = np.flatnonzero(one)
+    a = a[_inside_exact(_cols(x3, a), _cols(y3, a), s[a], c0[a] + 0.5, r0[a] + 0.5)]
+    b = np.flatnonzero(~one)
+    p_local, p_row, jl, jr, wide_pair, wide_col = _spans(
+        _cols(x3, b), _cols(y3, b), s[b], r0[b], r1[b], *(t[b] for t in bbox), h, w
+    )
+    live = np.flatnonzero(jl <= jr)
+    stride = w + 1  # a spare column takes the -1 of spans ending at the last column
+    start = p_row[live] * stride + jl[live]
+    stop = p_row[live] * stride + jr[live] + 1
+    n = h * stride
+    count = np.bincount(start, minlength=n) - np.bincount(stop, minlength=n)
+    mask = np.cumsum(count.reshape(h, stride), axis=1)[:, :w] > 0
+    flat = mask.reshape(-1)
+    flat[r0[a] * w + c0[a]] = True
+    flat[p_row[wide_pair] * w + wide_col] = True
+    return mask
+
+
+def is_closed_oriented(faces) -> bool:
+    """True when the faces' directed edges cancel: each a→b has as many b→a.
+
+    This holds for a closed, consistently oriented surface (every edge shared
+    by two faces traversing it in opposite directions), self-intersecting or
+    not, and for unions of such surfaces; it is the condition under which
+    :func:`rasterize_mask` rasterizes one orientation only.
+
+    Parameters
+    ----------
+    faces : array_like, shape (F, 3)
+        Vertex indices per triangle.
+
+    Returns
+    -------
+    bool
+
+    Examples
+    --------
+    >>> is_closed_oriented([[0, 1, 2], [0, 2, 1]]), is_closed_oriented([[0, 1, 2], [0, 1, 2]])
+    (True, False)
+    """
+    f = np.asarray(faces)
+    if f.size == 0:
+        return True
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"faces must have shape (F, 3), got {f.shape}")
+    if not np.issubdtype(f.dtype, np.integer):
+        raise TypeError(f"faces must be integer vertex indices, got dtype {f.dtype}")
+    f = f.astype(np.int64)
+    if f.min() < 0:
+        raise ValueError("face indices must be non-negative; fix the faces array")
+    n = int(f.max()) + 1
+    tail, head = f.ravel(), f[:, [1, 2, 0]].ravel()
+    return bool(np.array_equal(np.sort(tail * n + head), np.sort(head * n + tail)))
+
+
+def _face_setup(uv: np.ndarray, faces: np.ndarray, h: int, w: int, cull: bool = False):
+    """Per face that may cover a centre: ``(keep, x3, y3, s, (r0, r1, c0, c1), bbox)``.
+
+    ``keep`` indexes the faces whose bounding box holds a pixel centre and
+    whose exact orientation sign ``s`` is non-zero (with ``cull``, only the
+    faces of the less common sign); ``x3, y3`` are their
+    (3, n) corner positions, ``r0..r1, c0..c1`` the rows and columns (int64)
+    of centres in their bounding boxes and ``bbox`` the boxes as
+    ``[xmin, xmax, ymin, ymax]``.
+    """
+    corners = np.ascontiguousarray(faces.T)  # (3, F): row k holds corner k of every face
+    x3 = np.ascontiguousarray(uv[:, 0])[corners]
+    y3 = np.ascontiguousarray(uv[:, 1])[corners]
+
+    # Rows and columns whose centres lie in each face's bounding box.
+    ymin = np.minimum(np.minimum(y3[0], y3[1]), y3[2])
+    ymax = np.maximum(np.maximum(y3[0], y3[1]), y3[2])
+    xmin = np.minimum(np.minimum(x3[0], x3[1]), x3[2])
+    xmax = np.maximum(np.maximum(x3[0], x3[1]), x3[2])
+    r0 = np.maximum(np.ceil(ymin - 0.5), 0.0)
+    r1 = np.minimum(np.floor(ymax - 0.5), h - 1.0)
+    c0 = np.maximum(np.ceil(xmin - 0.5), 0.0)
+    c1 = np.minimum(np.floor(xmax - 0.5), w - 1.0)
+    keep = np.flatnonzero((r0 <= r1) & (c0 <= c1))
+    x3, y3 = _cols(x3, keep), _cols(y3, keep)
+    s = _orient_sign(x3[0], y3[0], x3[1], y3[1], x3[2], y3[2])
+    if cull:
+        side = 1 if 2 * np.count_nonzero(s > 0) <= np.count_nonzero(s) else -1
+        live = np.flatnonzero(s == side)
+    else:
+        live = np.flatnonzero(s)
+    keep, x3, y3, s = keep[live], _cols(x3, live), _cols(y3, live), s[live]
+    rows_cols = tuple(t[keep].astype(np.int64) for t in (r0, r1, c0, c1))
+    bbox = [t[keep] for t in (xmin, xmax, ymin, ymax)]
+    return keep, x3, y3, s, rows_cols, bbox
+
+
 def _span_fragments(x3, y3, wv, s, r0, r1, xmin, xmax, ymin, ymax, h, w):
     """Covered (pixel, face, w) of faces scanned row by row, ordered by face then pixel.
 
     ``x3, y3, wv`` are (3, n) corner positions and interpolated values, ``s``
     the orientation signs, ``r0..r1`` the rows of each bounding box. Returns
     flat pixel indices, face positions in ``0..n-1`` and interpolated values.
+    """
+    p_local, p_row, jl, jr, wide_pair, wide_col = _spans(
+        x3, y3, s, r0, r1, xmin, xmax, ymin, ymax, h, w
+    )
+    # Interpolate w = 1/z (perspective) or z (orthographic) on each face's
+    # plane at each span's first column, then along the span.
+    wa, ga, gb = _plane_gradient(x3, y3, wv)
+    yc = p_row + 0.5
+    p_ga = ga[p_local]
+    w0 = wa[p_local] + p_ga * (jl + 0.5 - x3[0, p_local]) + gb[p_local] * (yc - y3[0, p_local])
+    n_cols = np.maximum(jr - jl + 1, 0)
+    if wide_pair.size:
+        f_pair = np.concatenate([np.repeat(np.arange(len(n_cols)), n_cols), wide_pair])
+        f_col = np.concatenate([np.repeat(jl, n_cols) + _ragged_arange(n_cols), wide_col])
+        order = np.argsort(f_pair, kind="stable")
+        f_pair, f_col = f_pair[order], f_col[order]
+        offset = f_col - jl[f_pair]
+    else:
+        f_pair = np.repeat(np.arange(len(n_cols)), n_cols)
+        offset = np.arange(f_pair.size) - (np.cumsum(n_cols) - n_cols)[f_pair]
+    f_pixel = (p_row * w + jl)[f_pair] + offset
+    f_local = p_local[f_pair]
+    f_w = w0[f_pair] + p_ga[f_pair] * offset
+    return f_pixel, f_local, f_w
+
+
+def _spans(x3, y3, s, r0, r1, xmin, xmax, ymin, ymax, h, w):
+    """Exact covered column spans of the (face, row) pairs of faces scanned row by row.
+
+    Returns ``(p_local, p_row, jl, jr, wide_pair, wide_col)``: for every
+    (face, row) pair its face position in ``0..n-1`` and row, ordered by face
+    then row, with the covered columns ``jl..jr`` (empty when ``jl > jr``);
+    pairs whose error bound is too wide are tested column by column instead
+    and their covered columns listed as (pair, column) in ``wide_pair, wide_col``.
     """
     # Edge k runs from corner k to corner k+1. Its inward normal has x part
     # s·(uy − vy): positive bounds the span from the left, negative from the
@@ -301,7 +496,7 @@ def _span_fragments(x3, y3, wv, s, r0, r1, xmin, xmax, ymin, ymax, h, w):
     # exactly on it is not owned (top-left rule). Elsewhere in the bounding
     # box a horizontal edge never constrains a row.
     bottom = ((kind == 0) & (s * np.sign(vx - ux) < 0)).any(axis=0)
-    r1 -= bottom & (r1 + 0.5 == ymax)
+    r1 = r1 - (bottom & (r1 + 0.5 == ymax))
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         slope = np.where(kind != 0, (vx - ux) / (vy - uy), 0.0)
     # An overflowing slope belongs to an edge within 1e-300 of horizontal:
@@ -318,12 +513,14 @@ def _span_fragments(x3, y3, wv, s, r0, r1, xmin, xmax, ymin, ymax, h, w):
         np.where(right[2], 2, np.where(right[1], 1, 0)),
     ]
     ar = np.arange(len(s))
-    slot_x = [ux[k, ar] for k in slots]
-    slot_y = [uy[k, ar] for k in slots]
-    slot_m = [slope[k, ar] for k in slots]
+    # Entry (k[i], i) of a (3, n) array, as a flat index into its C-order ravel.
+    flat = [k * len(s) + ar for k in slots]
+    ux_flat, uy_flat = np.ravel(ux), np.ravel(uy)
+    slot_x = [ux_flat[k] for k in flat]
+    slot_y = [uy_flat[k] for k in flat]
+    slot_m = [slope.ravel()[k] for k in flat]
     big = np.maximum(np.maximum(-xmin, xmax), np.maximum(-ymin, ymax))
     tol = _SPAN_TOL * (np.abs(big) + w + h + 2.0)
-    wa, ga, gb = _plane_gradient(x3, y3, wv)
 
     # (face, row) pairs: the row's intersections with the four slot lines
     # bound the span of columns.
@@ -342,6 +539,7 @@ def _span_fragments(x3, y3, wv, s, r0, r1, xmin, xmax, ymin, ymax, h, w):
     jr = _floor_int(xr - 0.5 + ptol, -1, w - 1)
 
     wide = np.flatnonzero(ptol >= _WIDE_TOL)
+    wide_pair = wide_col = np.zeros(0, dtype=np.int64)
     if wide.size:
         wide_pair, wide_col = _wide_spans(wide, jl, jr, p_local, p_row, x3, y3, s)
         jr[wide] = jl[wide] - 1
@@ -356,31 +554,13 @@ def _span_fragments(x3, y3, wv, s, r0, r1, xmin, xmax, ymin, ymax, h, w):
             col = jr[unsure]
         if unsure.size:
             fl = p_local[unsure]
-            ok = _inside_exact(x3[:, fl], y3[:, fl], s[fl], col + 0.5, yc[unsure])
+            ok = _inside_exact(_cols(x3, fl), _cols(y3, fl), s[fl], col + 0.5, yc[unsure])
             out = unsure[~ok]
             if end == 0:
                 jl[out] += 1
             else:
                 jr[out] -= 1
-
-    # Interpolate w = 1/z (perspective) or z (orthographic) on each face's
-    # plane at each span's first column, then along the span.
-    p_ga = ga[p_local]
-    w0 = wa[p_local] + p_ga * (jl + 0.5 - x3[0, p_local]) + gb[p_local] * (yc - y3[0, p_local])
-    n_cols = np.maximum(jr - jl + 1, 0)
-    if wide.size:
-        f_pair = np.concatenate([np.repeat(np.arange(len(n_cols)), n_cols), wide_pair])
-        f_col = np.concatenate([np.repeat(jl, n_cols) + _ragged_arange(n_cols), wide_col])
-        order = np.argsort(f_pair, kind="stable")
-        f_pair, f_col = f_pair[order], f_col[order]
-        offset = f_col - jl[f_pair]
-    else:
-        f_pair = np.repeat(np.arange(len(n_cols)), n_cols)
-        offset = np.arange(f_pair.size) - (np.cumsum(n_cols) - n_cols)[f_pair]
-    f_pixel = (p_row * w + jl)[f_pair] + offset
-    f_local = p_local[f_pair]
-    f_w = w0[f_pair] + p_ga[f_pair] * offset
-    return f_pixel, f_local, f_w
+    return p_local, p_row, jl, jr, wide_pair, wide_col
 
 
 # -- helpers -------------------------------------------------------------------
@@ -388,10 +568,10 @@ def _span_fragments(x3, y3, wv, s, r0, r1, xmin, xmax, ymin, ymax, h, w):
 
 def _check_screen_input(uv, depth, faces, shape, perspective):
     uv = np.asarray(uv, dtype=np.float64)
-    depth = np.asarray(depth, dtype=np.float64)
     faces_arr = np.asarray(faces)
     if uv.ndim != 2 or uv.shape[1] != 2:
         raise ValueError(f"uv must have shape (V, 2), got {uv.shape}")
+    depth = np.zeros(len(uv)) if depth is None else np.asarray(depth, dtype=np.float64)
     if depth.shape != (len(uv),):
         raise ValueError(f"depth must have shape ({len(uv)},) to match uv, got {depth.shape}")
     if not (np.all(np.isfinite(uv)) and np.all(np.isfinite(depth))):
@@ -414,6 +594,11 @@ def _check_screen_input(uv, depth, faces, shape, perspective):
     if h < 1 or w < 1 or (h, w) != tuple(shape):
         raise ValueError(f"shape must be two positive integers (H, W), got {shape!r}")
     return uv, depth, faces_arr, h, w
+
+
+def _cols(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``a[:, idx]`` of a (3, n) array (``np.take`` is several times faster)."""
+    return np.take(a, idx, axis=1)
 
 
 def _ceil_int(x: np.ndarray, lo: int, hi: int) -> np.ndarray:
@@ -483,7 +668,7 @@ def _wide_spans(idx, jl, jr, p_local, p_row, x3, y3, s):
     pair = np.repeat(idx, n)
     col = np.repeat(jl[idx], n) + _ragged_arange(n)
     fl = p_local[pair]
-    ok = _inside_exact(x3[:, fl], y3[:, fl], s[fl], col + 0.5, p_row[pair] + 0.5)
+    ok = _inside_exact(_cols(x3, fl), _cols(y3, fl), s[fl], col + 0.5, p_row[pair] + 0.5)
     return pair[ok], col[ok]
 
 

@@ -126,3 +126,18 @@ def test_interrupt_keeps_what_was_finished():
 
     r = morph(shapes.sphere(2), ellipse_mask(), iterations=20, callback=interrupt)
     assert r.stopped == "interrupted" and r.history[-1].iteration == 4
+
+
+@pytest.mark.parametrize("source", ["closed", "open"])
+def test_history_iou_is_the_full_rasterizers_iou_of_every_mesh(source):
+    # The loop scores with the mask-only rasterizer (culled when the faces are
+    # closed); every recorded IoU must be the one rasterize(...).mask gives.
+    mesh = shapes.sphere(subdivisions=2)
+    if source == "open":
+        mesh = type(mesh)(mesh.vertices, mesh.faces[8:])  # holes: no culling
+    target = ellipse_mask()
+    r = morph(mesh, target, strategy="vertices", iterations=5, save=1)
+    assert len(r.history) == 6
+    for rec in r.history:
+        full = rasterize(r.mesh_at(rec.iteration), r.camera).mask
+        assert rec.iou == iou(full, target)

@@ -24,7 +24,16 @@ from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from otsil import Camera, Mesh
-from otsil.raster import Fragments, Raster, rasterize, rasterize_screen
+from otsil.quality import count_self_intersections
+from otsil.raster import (
+    Fragments,
+    Raster,
+    is_closed_oriented,
+    rasterize,
+    rasterize_mask,
+    rasterize_mask_screen,
+    rasterize_screen,
+)
 
 EDGE_EXCLUSION = 1e-9  # pixels: centres this close to an edge may go either way
 
@@ -498,3 +507,208 @@ def test_armadillo_covers_every_pixel_an_even_number_of_times(data_dir, view):
     assert r.mask.sum() > 10_000
     assert np.all(count % 2 == 0)
     np.testing.assert_array_equal(count > 0, r.mask.ravel())
+
+
+# -- the mask-only path -------------------------------------------------------------
+# rasterize_mask must equal rasterize(...).mask pixel for pixel. On closed,
+# consistently oriented faces it rasterizes one screen orientation only; these
+# tests map such faces to arbitrary screen positions (folded, self-intersecting,
+# edge-on, corners on pixel centres) and compare with the exact rational rule.
+
+
+def _closed_faces(kind: str) -> np.ndarray:
+    """Faces of closed, consistently oriented surfaces (trimesh primitives)."""
+    if kind == "box":
+        return np.asarray(trimesh.creation.box().faces)
+    if kind == "icosahedron":
+        return np.asarray(trimesh.creation.icosphere(subdivisions=0).faces)
+    if kind == "torus":
+        t = trimesh.creation.torus(1.0, 0.4, major_sections=4, minor_sections=3)
+        return np.asarray(t.faces)
+    if kind == "two boxes":  # two components sharing no vertex
+        f = np.asarray(trimesh.creation.box().faces)
+        return np.vstack([f, f + 8])
+    # a fan glued to its reverse: closed, of zero volume, four faces at each spoke
+    fan = np.array([[0, 1 + i, 1 + (i + 1) % 5] for i in range(5)])
+    return np.vstack([fan, fan[:, ::-1]])
+
+
+def _balanced(faces) -> bool:
+    """Every directed edge a→b occurs as often as b→a (plain Python)."""
+    from collections import Counter
+
+    count = Counter((int(f[k]), int(f[(k + 1) % 3])) for f in faces for k in range(3))
+    return all(count[(b, a)] == n for (a, b), n in count.items())
+
+
+def _exact_mask(uv, faces, shape) -> np.ndarray:
+    h, w = shape
+    mask = np.zeros(h * w, dtype=bool)
+    mask[[p for p, _ in exact_coverage(uv, faces, shape)]] = True
+    return mask.reshape(shape)
+
+
+@pytest.mark.parametrize("kind", ["box", "icosahedron", "torus", "two boxes", "double disc"])
+def test_closed_fixtures_are_balanced(kind):
+    faces = _closed_faces(kind)
+    assert _balanced(faces)
+    assert is_closed_oriented(faces)
+    if kind != "double disc":  # a 2-manifold: trimesh agrees
+        t = trimesh.Trimesh(np.zeros((faces.max() + 1, 3)), faces, process=False)
+        assert t.is_watertight and t.is_winding_consistent
+
+
+@settings(deadline=None, max_examples=60)
+@given(seed=st.integers(0, 2**32 - 1), n_faces=st.integers(1, 10), n_vertices=st.integers(2, 6))
+def test_is_closed_oriented_equals_directed_edge_count(seed, n_faces, n_vertices):
+    rng = np.random.default_rng(seed)
+    faces = rng.integers(0, n_vertices, (n_faces, 3))
+    if rng.random() < 0.5:  # often balanced: add reversed copies, maybe drop one
+        faces = np.vstack([faces, faces[rng.permutation(n_faces)][:, ::-1]])
+        faces = faces[: len(faces) - int(rng.integers(2))]
+    assert is_closed_oriented(faces) == _balanced(faces)
+
+
+@settings(deadline=None, max_examples=60)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    kind=st.sampled_from(["grid", "float", "ninths", "collinear", "huge"]),
+    surface=st.sampled_from(["box", "icosahedron", "torus", "two boxes", "double disc"]),
+)
+def test_mask_of_arbitrarily_folded_closed_surfaces_equals_exact_rule(seed, kind, surface):
+    rng = np.random.default_rng(seed)
+    faces = _closed_faces(surface)
+    uv = _coordinates(rng, kind, int(faces.max()) + 1)  # any screen positions: folds galore
+    shape = (int(rng.integers(3, 11)), int(rng.integers(3, 11)))
+    expected = _exact_mask(uv, faces, shape)
+    np.testing.assert_array_equal(rasterize_mask_screen(uv, faces, shape, closed=True), expected)
+    np.testing.assert_array_equal(rasterize_mask_screen(uv, faces, shape), expected)
+    np.testing.assert_array_equal(rasterize_mask_screen(uv, faces, shape, closed=False), expected)
+
+
+@settings(deadline=None, max_examples=60)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    kind=st.sampled_from(["grid", "float", "ninths", "collinear", "huge"]),
+    n_faces=st.integers(1, 8),
+)
+def test_mask_of_triangle_soups_equals_exact_rule(seed, kind, n_faces):
+    rng = np.random.default_rng(seed)
+    n_vertices = int(rng.integers(3, 3 + 2 * n_faces))
+    uv = _coordinates(rng, kind, n_vertices)
+    faces = rng.integers(0, n_vertices, (n_faces, 3))
+    shape = (int(rng.integers(3, 12)), int(rng.integers(3, 12)))
+    expected = _exact_mask(uv, faces, shape)
+    np.testing.assert_array_equal(rasterize_mask_screen(uv, faces, shape), expected)
+    np.testing.assert_array_equal(rasterize_mask_screen(uv, faces, shape, closed=False), expected)
+
+
+def test_culling_needs_consistent_orientation():
+    # A box seen along an axis: two front and two back triangles, the sides edge-on.
+    box = trimesh.creation.box()
+    mesh = Mesh(np.asarray(box.vertices), np.asarray(box.faces))
+    cam = Camera.look_at((0, 0, 5), resolution=16, orthographic=True, extent=2.0)
+    full = rasterize(mesh, cam).mask
+    assert full.sum() > 20
+    np.testing.assert_array_equal(rasterize_mask(mesh, cam), full)
+    front = np.flatnonzero(np.asarray(box.face_normals)[:, 2] > 0.5)
+    faces = mesh.faces.copy()
+    faces[front[0]] = faces[front[0], ::-1]  # one triangle turned over
+    bad = Mesh(mesh.vertices, faces)
+    assert not is_closed_oriented(faces)
+    np.testing.assert_array_equal(rasterize_mask(bad, cam), full)
+    # Forcing the culled path on it loses pixels: the check is what makes culling safe.
+    assert rasterize_mask(bad, cam, closed=True).sum() < full.sum()
+
+
+def test_is_closed_oriented_on_open_flipped_and_repeated_faces():
+    faces = np.asarray(trimesh.creation.icosphere(subdivisions=1).faces)
+    assert is_closed_oriented(faces)
+    assert not is_closed_oriented(faces[1:])  # a hole
+    flipped = faces.copy()
+    flipped[3] = flipped[3, ::-1]
+    assert not is_closed_oriented(flipped)
+    assert not is_closed_oriented(np.vstack([faces, faces[:1]]))  # a face twice
+    assert is_closed_oriented(np.vstack([faces, faces[:1], faces[:1, ::-1]]))  # and its reverse
+    assert is_closed_oriented(np.zeros((0, 3), dtype=np.int64))
+    assert not is_closed_oriented([[0, 1, 2]])
+
+
+@pytest.mark.parametrize("ortho", [False, True])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_mask_of_spheres_and_folded_spheres_matches_rasterize_and_rays(seed, ortho):
+    rng = np.random.default_rng(seed)
+    mesh = bumpy_sphere(rng)
+    if seed % 2:  # push a cap through the opposite side: a self-intersecting closed surface
+        v = mesh.vertices.copy()
+        axis = Rotation.random(random_state=seed).apply([0.0, 0.0, 1.0])
+        h = v @ axis
+        cap = h > 0.2
+        v[cap] -= (2.2 * (h[cap] - 0.2))[:, None] * axis
+        mesh = Mesh(v, mesh.faces)
+        assert count_self_intersections(mesh) > 0
+    assert is_closed_oriented(mesh.faces)
+    cam = random_camera(rng, ortho, (48, 40))
+    mask = rasterize_mask(mesh, cam)
+    np.testing.assert_array_equal(mask, rasterize(mesh, cam).mask)
+    hit, _ = ray_oracle(mesh, cam)
+    ok = ~near_edge(mesh, cam)
+    np.testing.assert_array_equal(mask.ravel()[ok], hit.any(axis=1)[ok])
+
+
+@pytest.mark.parametrize("view", ["box edge-on", "disc edge-on", "disc nearly edge-on"])
+def test_mask_of_surfaces_seen_edge_on(view):
+    # Orthographic views whose projected corners lie on pixel centres and corners.
+    if view == "box edge-on":
+        t = trimesh.creation.box(extents=(4.0, 3.0, 2.0))
+        t.apply_translation((0.25, 0.0, 0.0))  # x sides through pixel centres, y on corners
+        eye = (0.0, 0.0, 10.0)
+    else:
+        t = trimesh.creation.icosphere(subdivisions=1)
+        t = trimesh.Trimesh(t.vertices * [3.0, 3.0, 0.0], t.faces, process=False)  # flat, closed
+        eye = (0.0, 10.0, 0.0) if view == "disc edge-on" else (0.0, 10.0, 1.0)
+    mesh = Mesh(np.asarray(t.vertices), np.asarray(t.faces))
+    up = (0, 0, 1) if "disc" in view else (0, 1, 0)
+    cam = Camera.look_at(eye, up=up, resolution=(24, 20), orthographic=True, extent=10.0)
+    uv, _ = cam.project(mesh.vertices)
+    expected = _exact_mask(uv, mesh.faces, (20, 24))
+    mask = rasterize_mask(mesh, cam)
+    np.testing.assert_array_equal(mask, expected)
+    np.testing.assert_array_equal(mask, rasterize(mesh, cam).mask)
+    if view == "disc edge-on":
+        assert not mask.any()
+    else:
+        assert mask.sum() >= (20 if view == "box edge-on" else 8), mask.sum()
+
+
+def test_mask_inputs_are_checked():
+    with pytest.raises(TypeError, match="closed"):
+        rasterize_mask_screen([[0, 0], [1, 0], [0, 1]], [[0, 1, 2]], (4, 4), closed="yes")
+    with pytest.raises(ValueError, match="faces"):
+        rasterize_mask_screen([[0, 0], [1, 0], [0, 1]], [[0, 1]], (4, 4))
+    with pytest.raises(ValueError, match="face indices"):
+        rasterize_mask_screen([[0, 0], [1, 0], [0, 1]], [[0, 1, 3]], (4, 4))
+    with pytest.raises(ValueError, match="faces"):
+        is_closed_oriented([[0, 1]])
+    with pytest.raises(TypeError, match="integer"):
+        is_closed_oriented([[0.0, 1.0, 2.0]])
+    with pytest.raises(ValueError, match="non-negative"):
+        is_closed_oriented([[0, 1, -1]])
+    with pytest.raises(TypeError, match="Mesh"):
+        rasterize_mask("mesh", Camera.default(8))
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("name", ["armadillo", "suzanne", "spot"])
+@pytest.mark.parametrize("view", ["front", "left", "top"])
+def test_mask_of_benchmark_meshes_matches_rasterize(data_dir, name, view):
+    from otsil import normalize
+    from otsil.data import load
+
+    mesh = normalize(load(name))
+    assert is_closed_oriented(mesh.faces) == (name != "suzanne")
+    cam = Camera.default(1024 if name == "armadillo" and view == "front" else 384, view)
+    full = rasterize(mesh, cam).mask
+    assert full.sum() > 1000
+    np.testing.assert_array_equal(rasterize_mask(mesh, cam), full)
+    np.testing.assert_array_equal(rasterize_mask(mesh, cam, closed=False), full)
