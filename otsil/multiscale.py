@@ -42,7 +42,7 @@ and the gradient is the plan-fixed gradient of it (see ``otsil.transport``).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -76,6 +76,12 @@ class _Target:
     pyramid: _Pyramid
     sizes: list[float]
     cell: float
+    cells: dict = field(default_factory=dict)  # level -> _cells(pyramid, level), filled on use
+
+    def cells_of(self, level: int):
+        if level not in self.cells:
+            self.cells[level] = _cells(self.pyramid, level)
+        return self.cells[level]
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,6 +164,12 @@ def _bounds(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     on a C-ordered (N, 2) array reduces two values at a time and is ~10× slower)."""
     cols = (x[:, 0], x[:, 1])
     return np.array([c.min() for c in cols]), np.array([c.max() for c in cols])
+
+
+def _dot(u: np.ndarray, v: np.ndarray) -> float:
+    """``u · v`` without BLAS: its threaded dot waits for a busy second core (measured on
+    600k entries with the other core loaded: median 8 ms, against 0.4 ms here)."""
+    return float(np.einsum("i,i->", u, v))
 
 
 def _ragged_arange(starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
@@ -629,7 +641,7 @@ def solve_multiscale(
         if last:
             break
         if relative_blur > 0:
-            w_est = float(data @ sup.cost) ** (1 / p)
+            w_est = _dot(data, sup.cost) ** (1 / p)
     return _finish(
         sup,
         data,
@@ -698,16 +710,16 @@ def _finish(
     plan = sp.csr_matrix((data, sup.indices, sup.indptr), shape=sup.shape)
     py = np.column_stack([plan @ np.ascontiguousarray(ys[:, k]) for k in range(2)])
     mass = np.add.reduceat(data, sup.indptr[:-1])
-    cost = float(data @ sup.cost)
+    cost = _dot(data, sup.cost)
     if t_level:
-        t_cell, spread = _cells(tgt, t_level)
+        t_cell, spread = target.cells_of(t_level)
         got = np.bincount(sup.indices, weights=data, minlength=len(ys))  # the plan's column sums
-        cost += float((got * _inverse(tgt.levels[t_level].a)) @ spread)
+        cost += _dot(got * _inverse(tgt.levels[t_level].a), spread)
     s_cell = None
     if s_level:
         s_cell, spread = _cells(src, s_level)
         share = a_int * _inverse(src.levels[s_level].a)[s_cell]  # each point's share of its cell
-        cost += float((mass * _inverse(src.levels[s_level].a)) @ spread)
+        cost += _dot(mass * _inverse(src.levels[s_level].a), spread)
         py, mass = py[s_cell] * share[:, None], mass[s_cell] * share
     if p == 2:
         grad = 2.0 * (a_int[:, None] * xs - py)
