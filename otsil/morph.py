@@ -230,7 +230,7 @@ def morph(
     from otsil.data import resolve_mesh
     from otsil.integrators import make_integrator
     from otsil.multiview import combine_velocities
-    from otsil.raster import is_closed_oriented
+    from otsil.raster import mask_topology
     from otsil.strategies import make_strategy
 
     if iterations < 0:
@@ -242,9 +242,9 @@ def morph(
     strat = make_strategy(strategy, **(strategy_options or {}))
     integ = make_integrator(integrator, mesh.vertices, mesh.faces, **(integrator_options or {}))
     keep, topts = _save_rule(save), transport_options or {}
-    closed = is_closed_oriented(mesh.faces)  # the faces never change: decide culling once
+    topology = mask_topology(mesh.faces)  # the faces never change: classify them once
 
-    scores = _scores(mesh, views, closed)
+    scores = _scores(mesh, views, topology)
     n_t = sum(int(v.mask.sum()) for v in views)
     history = [IterationRecord(0, float(np.mean(scores)), np.nan, 0, n_t, {}, scores)]
     snapshots, states = {0: mesh.vertices}, [None] * len(views)
@@ -264,7 +264,7 @@ def morph(
                 stopped, message = "nan", f"NaN or infinite velocity at iteration {it}"
                 break
             mesh, states = mesh.with_vertices(x), [e.transport.state for e in ests]
-            scores = _scores(mesh, views, closed)
+            scores = _scores(mesh, views, topology)
             secs = {
                 **_sum_seconds(ests),
                 "integrate": t1 - t0,
@@ -304,12 +304,12 @@ def morph(
     )
 
 
-def _scores(mesh: Mesh, views, closed: bool) -> tuple[float, ...]:
-    """IoU per view; ``closed`` is :func:`otsil.raster.is_closed_oriented` of the faces."""
+def _scores(mesh: Mesh, views, topology) -> tuple[float, ...]:
+    """IoU per view; ``topology`` is :func:`otsil.raster.mask_topology` of the faces."""
     from otsil.metrics import iou
     from otsil.raster import rasterize_mask
 
-    return tuple(iou(rasterize_mask(mesh, v.camera, closed=closed), v.mask) for v in views)
+    return tuple(iou(rasterize_mask(mesh, v.camera, topology=topology), v.mask) for v in views)
 
 
 def _sum_seconds(estimates) -> dict[str, float]:

@@ -55,8 +55,10 @@ from otsil.mesh import Mesh
 
 __all__ = [
     "Fragments",
+    "MaskTopology",
     "Raster",
     "is_closed_oriented",
+    "mask_topology",
     "rasterize",
     "rasterize_mask",
     "rasterize_mask_screen",
@@ -273,30 +275,104 @@ def rasterize_screen(
     return Raster(covered.reshape(h, w), face_id, zbuf.reshape(h, w), frag)
 
 
-def rasterize_mask(mesh: Mesh, camera: Camera, *, closed: bool | None = None) -> np.ndarray:
+@dataclass(frozen=True, eq=False)
+class MaskTopology:
+    """What :func:`rasterize_mask` may assume about a face array; see :func:`mask_topology`.
+
+    Attributes
+    ----------
+    kind : {"manifold", "closed", "open"}
+        ``"manifold"``: a closed, consistently oriented 2-manifold (every
+        directed edge a→b once, its reverse b→a once, no face repeating a
+        corner); the mask is scanned from the contour edges alone.
+        ``"closed"``: the directed edges cancel (:func:`is_closed_oriented`)
+        but some edge has more than two faces or a face repeats a corner;
+        the faces of one screen orientation are rasterized.
+        ``"open"``: every face is rasterized.
+    n_faces : int
+        Number of faces described.
+    tail, head, left, right : ndarray, shape (E,)
+        ``"manifold"`` only (empty otherwise): each undirected edge, traversed
+        tail → head by face ``left`` and head → tail by face ``right``.
+    """
+
+    kind: str
+    n_faces: int
+    tail: np.ndarray
+    head: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+
+
+def mask_topology(faces) -> MaskTopology:
+    """Classify a face array for :func:`rasterize_mask` (one sort of its 3F edges).
+
+    Build it once and pass it to every :func:`rasterize_mask` of meshes with
+    these faces (the vertices may move).
+
+    Parameters
+    ----------
+    faces : array_like, shape (F, 3)
+        Vertex indices per triangle.
+
+    Returns
+    -------
+    MaskTopology
+
+    Examples
+    --------
+    >>> from otsil import shapes
+    >>> mask_topology(shapes.sphere(1).faces).kind, mask_topology([[0, 1, 2]]).kind
+    ('manifold', 'open')
+    """
+    f = _check_faces(faces)
+    none = np.zeros(0, dtype=np.int64)
+    if not is_closed_oriented(f):
+        return MaskTopology("open", len(f), none, none, none, none)
+    n = int(f.max()) + 1 if f.size else 1
+    tail, head = f.ravel(), f[:, [1, 2, 0]].ravel()
+    key = tail * n + head
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    if f.size == 0 or np.any(tail == head) or np.any(ks[1:] == ks[:-1]):
+        return MaskTopology("closed", len(f), none, none, none, none)
+    # Balanced and every directed edge once: each reverse exists exactly once.
+    face = np.repeat(np.arange(len(f)), 3)
+    fwd = np.flatnonzero(tail < head)
+    rev = order[np.searchsorted(ks, head[fwd] * n + tail[fwd])]
+    return MaskTopology("manifold", len(f), tail[fwd], head[fwd], face[fwd], face[rev])
+
+
+def rasterize_mask(
+    mesh: Mesh, camera: Camera, *, topology: MaskTopology | None = None
+) -> np.ndarray:
     """The silhouette alone: ``rasterize(mesh, camera).mask``, pixel for pixel, faster.
 
-    No depths, face ids or fragments are computed: each (face, row) span
-    adds one at its first column and subtracts one after its last, and a
-    running sum along the rows counts the faces covering each centre.
+    No depths, face ids or fragments are computed. The number of faces
+    covering each centre is a running sum along its row of +1 where a
+    face's span starts and −1 after it ends.
 
-    On a closed, consistently oriented surface (:func:`is_closed_oriented`)
-    only the faces of one screen orientation (front or back facing) are
-    rasterized. This is exact, self-intersections included: the signed
-    number of faces covering a generic point — the degree of the projection
-    — is zero, because it is zero far away and does not change across a
-    projected edge, whose two directed copies a→b and b→a cancel. So every
-    point covered by some face is covered by faces of both orientations, and
-    the coverage rule decides every centre as a generic point.
+    On a closed, consistently oriented surface only the faces of one screen
+    orientation (front or back facing) count. This is exact, self-
+    intersections included: the signed number of faces covering a generic
+    point — the degree of the projection — is zero, being zero far away and
+    unchanged across a projected edge, whose two directed copies a→b and
+    b→a cancel. So a point covered by some face is covered by faces of both
+    orientations, and the coverage rule decides every centre as a generic
+    point (``c + (δ, δ²)``). The number of positively oriented faces around
+    a point is then the winding number of their union's boundary: on a
+    2-manifold (``topology.kind == "manifold"``) the running sums need only
+    the row crossings of the contour edges, those between a positive face
+    and a non-positive one.
 
     Parameters
     ----------
     mesh : Mesh
     camera : Camera
-    closed : bool, optional
-        Whether ``mesh.faces`` pass :func:`is_closed_oriented`; checked when
-        None (a sort of the 3F edges). Pass the result of one check when
-        rasterizing the same faces many times; a wrong True gives wrong masks.
+    topology : MaskTopology, optional
+        :func:`mask_topology` of ``mesh.faces``, computed when None (a sort
+        of the 3F edges). Pass one built once when rasterizing the same
+        faces many times; one built for other faces gives wrong masks.
 
     Returns
     -------
@@ -305,7 +381,8 @@ def rasterize_mask(mesh: Mesh, camera: Camera, *, closed: bool | None = None) ->
     Raises
     ------
     ValueError
-        If a vertex lies at or behind a perspective camera (from :meth:`Camera.project`).
+        If a vertex lies at or behind a perspective camera (from
+        :meth:`Camera.project`), or ``topology`` has another face count.
 
     Examples
     --------
@@ -315,14 +392,16 @@ def rasterize_mask(mesh: Mesh, camera: Camera, *, closed: bool | None = None) ->
     True
     """
     uv, _, shape, _ = screen_input(mesh, camera)
-    return rasterize_mask_screen(uv, mesh.faces, shape, closed=closed)
+    return rasterize_mask_screen(uv, mesh.faces, shape, topology=topology)
 
 
-def rasterize_mask_screen(uv, faces, shape: tuple[int, int], *, closed: bool | None = None):
+def rasterize_mask_screen(
+    uv, faces, shape: tuple[int, int], *, topology: MaskTopology | None = None
+) -> np.ndarray:
     """The coverage mask of triangles given by projected vertex positions.
 
     Equal to ``rasterize_screen(uv, depth, faces, shape).mask`` for any
-    depths; see :func:`rasterize_mask` for ``closed``.
+    depths; see :func:`rasterize_mask` for ``topology``.
 
     Parameters
     ----------
@@ -332,8 +411,8 @@ def rasterize_mask_screen(uv, faces, shape: tuple[int, int], *, closed: bool | N
         Vertex indices per triangle, either orientation.
     shape : (H, W)
         Image size in pixels.
-    closed : bool, optional
-        Whether ``faces`` pass :func:`is_closed_oriented`; checked when None.
+    topology : MaskTopology, optional
+        :func:`mask_topology` of ``faces``; computed when None.
 
     Returns
     -------
@@ -346,11 +425,72 @@ def rasterize_mask_screen(uv, faces, shape: tuple[int, int], *, closed: bool | N
     16
     """
     uv, _, faces, h, w = _check_screen_input(uv, None, faces, shape, False)
-    if closed is None:
-        closed = is_closed_oriented(faces)
-    elif not isinstance(closed, bool | np.bool_):
-        raise TypeError(f"closed must be True, False or None, got {type(closed).__name__}")
-    _, x3, y3, s, (r0, r1, c0, c1), bbox = _face_setup(uv, faces, h, w, cull=bool(closed))
+    if topology is None:
+        topology = mask_topology(faces)
+    elif not isinstance(topology, MaskTopology):
+        raise TypeError(
+            f"topology must be a MaskTopology from mask_topology(faces), "
+            f"got {type(topology).__name__}"
+        )
+    if topology.n_faces != len(faces):
+        raise ValueError(
+            f"topology describes {topology.n_faces} faces, not {len(faces)}; "
+            "build it with mask_topology(faces) for these faces"
+        )
+    if topology.kind == "manifold":
+        mask = _contour_mask(uv, faces, topology, h, w)
+        if mask is not None:
+            return mask
+    return _span_mask(uv, faces, h, w, cull=topology.kind != "open")
+
+
+def is_closed_oriented(faces) -> bool:
+    """True when the faces' directed edges cancel: each a→b has as many b→a.
+
+    This holds for a closed, consistently oriented surface (every edge shared
+    by two faces traversing it in opposite directions), self-intersecting or
+    not, and for unions of such surfaces: the condition under which
+    :func:`rasterize_mask` rasterizes one orientation only.
+
+    Parameters
+    ----------
+    faces : array_like, shape (F, 3)
+        Vertex indices per triangle.
+
+    Returns
+    -------
+    bool
+
+    Examples
+    --------
+    >>> is_closed_oriented([[0, 1, 2], [0, 2, 1]]), is_closed_oriented([[0, 1, 2], [0, 1, 2]])
+    (True, False)
+    """
+    f = _check_faces(faces)
+    if f.size == 0:
+        return True
+    n = int(f.max()) + 1
+    tail, head = f.ravel(), f[:, [1, 2, 0]].ravel()
+    return bool(np.array_equal(np.sort(tail * n + head), np.sort(head * n + tail)))
+
+
+def _check_faces(faces) -> np.ndarray:
+    f = np.asarray(faces)
+    if f.size == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"faces must have shape (F, 3), got {f.shape}")
+    if not np.issubdtype(f.dtype, np.integer):
+        raise TypeError(f"faces must be integer vertex indices, got dtype {f.dtype}")
+    f = f.astype(np.int64)
+    if f.min() < 0:
+        raise ValueError("face indices must be non-negative; fix the faces array")
+    return f
+
+
+def _span_mask(uv, faces, h, w, cull: bool) -> np.ndarray:
+    """Coverage from every (face, row) span; with ``cull``, of one orientation only."""
+    _, x3, y3, s, (r0, r1, c0, c1), bbox = _face_setup(uv, faces, h, w, cull=cull)
     one = (r0 == r1) & (c0 == c1)
     a = np.flatnonzero(one)
     a = a[_inside_exact(_cols(x3, a), _cols(y3, a), s[a], c0[a] + 0.5, r0[a] + 0.5)]
@@ -371,41 +511,70 @@ def rasterize_mask_screen(uv, faces, shape: tuple[int, int], *, closed: bool | N
     return mask
 
 
-def is_closed_oriented(faces) -> bool:
-    """True when the faces' directed edges cancel: each a→b has as many b→a.
+def _contour_mask(uv, faces, topo: MaskTopology, h, w) -> np.ndarray | None:
+    """Coverage of a closed oriented 2-manifold from its contour edges (winding numbers).
 
-    This holds for a closed, consistently oriented surface (every edge shared
-    by two faces traversing it in opposite directions), self-intersecting or
-    not, and for unions of such surfaces; it is the condition under which
-    :func:`rasterize_mask` rasterizes one orientation only.
-
-    Parameters
-    ----------
-    faces : array_like, shape (F, 3)
-        Vertex indices per triangle.
-
-    Returns
-    -------
-    bool
-
-    Examples
-    --------
-    >>> is_closed_oriented([[0, 1, 2], [0, 2, 1]]), is_closed_oriented([[0, 1, 2], [0, 1, 2]])
-    (True, False)
+    A centre c is decided as q = c + (δ, δ²). The ray from q to the left
+    crosses edge a→b (a, b not level) when c's row lies in [min y, max y)
+    and c is at or right of the edge's line; the crossings of the boundary
+    of the positive faces count +1 upward, −1 downward, and their running
+    sum along a row is the number of positive faces covering each centre.
+    Returns None when some crossing's error bound is too wide to settle
+    one column exactly (coordinates beyond about 10¹³ pixels).
     """
-    f = np.asarray(faces)
-    if f.size == 0:
-        return True
-    if f.ndim != 2 or f.shape[1] != 3:
-        raise ValueError(f"faces must have shape (F, 3), got {f.shape}")
-    if not np.issubdtype(f.dtype, np.integer):
-        raise TypeError(f"faces must be integer vertex indices, got dtype {f.dtype}")
-    f = f.astype(np.int64)
-    if f.min() < 0:
-        raise ValueError("face indices must be non-negative; fix the faces array")
-    n = int(f.max()) + 1
-    tail, head = f.ravel(), f[:, [1, 2, 0]].ravel()
-    return bool(np.array_equal(np.sort(tail * n + head), np.sort(head * n + tail)))
+    x, y = uv[:, 0], uv[:, 1]
+    corners = np.ascontiguousarray(faces.T)
+    x3, y3 = x[corners], y[corners]
+    pos = _orient_sign(x3[0], y3[0], x3[1], y3[1], x3[2], y3[2]) > 0
+    pl, pr = pos[topo.left], pos[topo.right]
+    e = np.flatnonzero(pl != pr)
+    # The boundary of the positive faces, directed as they traverse it.
+    fwd = pl[e]
+    a = np.where(fwd, topo.tail[e], topo.head[e])
+    b = np.where(fwd, topo.head[e], topo.tail[e])
+    ax, ay, bx, by = x[a], y[a], x[b], y[b]
+    up = ay > by
+    keep = np.flatnonzero(ay != by)
+    ax, ay, bx, by, up = ax[keep], ay[keep], bx[keep], by[keep], up[keep]
+    # Top end (smaller y) first; rows whose centres lie in [top y, bottom y).
+    tx, ty = np.where(up, bx, ax), np.where(up, by, ay)
+    lx, ly = np.where(up, ax, bx), np.where(up, ay, by)
+    r0 = _ceil_int(ty - 0.5, 0, h)
+    r1 = _ceil_int(ly - 0.5, 0, h)  # exclusive
+    big = np.maximum(np.maximum(np.abs(tx), np.abs(lx)), np.maximum(np.abs(ty), np.abs(ly)))
+    tol = _SPAN_TOL * (big + w + h + 2.0)
+    n_rows = np.maximum(r1 - r0, 0)
+    live = np.flatnonzero(n_rows)
+    if live.size and tol[live].max() >= _WIDE_TOL:
+        return None
+    n_rows = n_rows[live]
+    tx, ty, lx, ly, up, r0, tol = (t[live] for t in (tx, ty, lx, ly, up, r0, tol))
+    slope = (lx - tx) / (ly - ty)
+    p_edge = np.repeat(np.arange(live.size), n_rows)
+    p_row = np.arange(p_edge.size) - (np.cumsum(n_rows) - n_rows - r0)[p_edge]
+    yc = p_row + 0.5
+    xs = tx[p_edge] + (yc - ty[p_edge]) * slope[p_edge]
+    ptol = tol[p_edge]
+    # First column at or right of the line; the one within tol of it is decided exactly.
+    col = _ceil_int(xs - 0.5 - ptol, 0, w)
+    unsure = np.flatnonzero(col + 0.5 <= xs + ptol)
+    if unsure.size:
+        pe = p_edge[unsure]
+        o = _orient_sign(tx[pe], ty[pe], lx[pe], ly[pe], col[unsure] + 0.5, yc[unsure])
+        col[unsure[o > 0]] += 1  # strictly left of a downward top→bottom line: next column
+    col = np.minimum(col, w)
+    if p_row.size == 0:
+        return np.zeros((h, w), dtype=bool)
+    # Rows sum to zero (a closed boundary): only rows and columns crossed matter.
+    i0, i1 = int(p_row.min()), int(p_row.max()) + 1
+    j0, j1 = int(col.min()), int(col.max())
+    stride = j1 - j0 + 1
+    weight = np.where(up, 1, -1)[p_edge]
+    count = np.bincount((p_row - i0) * stride + (col - j0), weights=weight,
+                        minlength=(i1 - i0) * stride)  # fmt: skip
+    mask = np.zeros((h, w), dtype=bool)
+    mask[i0:i1, j0:j1] = np.cumsum(count.reshape(i1 - i0, stride), axis=1)[:, : j1 - j0] > 0.5
+    return mask
 
 
 def _face_setup(uv: np.ndarray, faces: np.ndarray, h: int, w: int, cull: bool = False):

@@ -27,8 +27,10 @@ from otsil import Camera, Mesh
 from otsil.quality import count_self_intersections
 from otsil.raster import (
     Fragments,
+    MaskTopology,
     Raster,
     is_closed_oriented,
+    mask_topology,
     rasterize,
     rasterize_mask,
     rasterize_mask_screen,
@@ -541,6 +543,14 @@ def _balanced(faces) -> bool:
     return all(count[(b, a)] == n for (a, b), n in count.items())
 
 
+def _every_path(faces) -> list[MaskTopology]:
+    """mask_topology's own choice, then the span paths forced: culled if closed, and all faces."""
+    none = np.zeros(0, dtype=np.int64)
+    own = mask_topology(faces)
+    forced = [MaskTopology(k, len(faces), none, none, none, none) for k in ("closed", "open")]
+    return [own] + forced[0 if own.kind != "open" else 1 :]
+
+
 def _exact_mask(uv, faces, shape) -> np.ndarray:
     h, w = shape
     mask = np.zeros(h * w, dtype=bool)
@@ -581,9 +591,14 @@ def test_mask_of_arbitrarily_folded_closed_surfaces_equals_exact_rule(seed, kind
     uv = _coordinates(rng, kind, int(faces.max()) + 1)  # any screen positions: folds galore
     shape = (int(rng.integers(3, 11)), int(rng.integers(3, 11)))
     expected = _exact_mask(uv, faces, shape)
-    np.testing.assert_array_equal(rasterize_mask_screen(uv, faces, shape, closed=True), expected)
+    paths = _every_path(faces)
+    assert [t.kind for t in paths] == ["closed" if surface == "double disc" else "manifold",
+                                       "closed", "open"]  # fmt: skip
+    for topology in paths:
+        np.testing.assert_array_equal(
+            rasterize_mask_screen(uv, faces, shape, topology=topology), expected, topology.kind
+        )
     np.testing.assert_array_equal(rasterize_mask_screen(uv, faces, shape), expected)
-    np.testing.assert_array_equal(rasterize_mask_screen(uv, faces, shape, closed=False), expected)
 
 
 @settings(deadline=None, max_examples=60)
@@ -600,7 +615,10 @@ def test_mask_of_triangle_soups_equals_exact_rule(seed, kind, n_faces):
     shape = (int(rng.integers(3, 12)), int(rng.integers(3, 12)))
     expected = _exact_mask(uv, faces, shape)
     np.testing.assert_array_equal(rasterize_mask_screen(uv, faces, shape), expected)
-    np.testing.assert_array_equal(rasterize_mask_screen(uv, faces, shape, closed=False), expected)
+    for topology in _every_path(faces):
+        np.testing.assert_array_equal(
+            rasterize_mask_screen(uv, faces, shape, topology=topology), expected, topology.kind
+        )
 
 
 def test_culling_needs_consistent_orientation():
@@ -618,7 +636,10 @@ def test_culling_needs_consistent_orientation():
     assert not is_closed_oriented(faces)
     np.testing.assert_array_equal(rasterize_mask(bad, cam), full)
     # Forcing the culled path on it loses pixels: the check is what makes culling safe.
-    assert rasterize_mask(bad, cam, closed=True).sum() < full.sum()
+    assert mask_topology(faces).kind == "open"
+    none = np.zeros(0, dtype=np.int64)
+    culled = MaskTopology("closed", len(faces), none, none, none, none)
+    assert rasterize_mask(bad, cam, topology=culled).sum() < full.sum()
 
 
 def test_is_closed_oriented_on_open_flipped_and_repeated_faces():
@@ -632,6 +653,31 @@ def test_is_closed_oriented_on_open_flipped_and_repeated_faces():
     assert is_closed_oriented(np.vstack([faces, faces[:1], faces[:1, ::-1]]))  # and its reverse
     assert is_closed_oriented(np.zeros((0, 3), dtype=np.int64))
     assert not is_closed_oriented([[0, 1, 2]])
+
+
+@settings(deadline=None, max_examples=40)
+@given(seed=st.integers(0, 2**32 - 1), edit=st.sampled_from(["none", "drop", "flip", "twice"]))
+def test_mask_topology_matches_trimesh_and_pairs_each_edge(seed, edit):
+    rng = np.random.default_rng(seed)
+    faces = np.asarray(trimesh.creation.icosphere(subdivisions=int(rng.integers(0, 2))).faces)
+    k = int(rng.integers(len(faces)))
+    if edit == "drop":
+        faces = np.delete(faces, k, axis=0)
+    elif edit == "flip":
+        faces = faces.copy()
+        faces[k] = faces[k, ::-1]
+    elif edit == "twice":  # a face and its reverse added: balanced, not a manifold
+        faces = np.vstack([faces, faces[k], faces[k, ::-1]])
+    topo = mask_topology(faces)
+    t = trimesh.Trimesh(np.zeros((faces.max() + 1, 3)), faces, process=False)
+    manifold = t.is_watertight and t.is_winding_consistent
+    assert (topo.kind == "manifold") == manifold
+    assert (topo.kind != "open") == _balanced(faces)
+    if manifold:
+        assert topo.tail.size == 3 * len(faces) // 2
+        for a, b, fl, fr in zip(topo.tail, topo.head, topo.left, topo.right, strict=True):
+            assert (a, b) in {(faces[fl][k], faces[fl][(k + 1) % 3]) for k in range(3)}
+            assert (b, a) in {(faces[fr][k], faces[fr][(k + 1) % 3]) for k in range(3)}
 
 
 @pytest.mark.parametrize("ortho", [False, True])
@@ -651,6 +697,8 @@ def test_mask_of_spheres_and_folded_spheres_matches_rasterize_and_rays(seed, ort
     cam = random_camera(rng, ortho, (48, 40))
     mask = rasterize_mask(mesh, cam)
     np.testing.assert_array_equal(mask, rasterize(mesh, cam).mask)
+    for topology in _every_path(mesh.faces):
+        np.testing.assert_array_equal(rasterize_mask(mesh, cam, topology=topology), mask)
     hit, _ = ray_oracle(mesh, cam)
     ok = ~near_edge(mesh, cam)
     np.testing.assert_array_equal(mask.ravel()[ok], hit.any(axis=1)[ok])
@@ -675,6 +723,8 @@ def test_mask_of_surfaces_seen_edge_on(view):
     mask = rasterize_mask(mesh, cam)
     np.testing.assert_array_equal(mask, expected)
     np.testing.assert_array_equal(mask, rasterize(mesh, cam).mask)
+    for topology in _every_path(mesh.faces):
+        np.testing.assert_array_equal(rasterize_mask(mesh, cam, topology=topology), expected)
     if view == "disc edge-on":
         assert not mask.any()
     else:
@@ -682,8 +732,11 @@ def test_mask_of_surfaces_seen_edge_on(view):
 
 
 def test_mask_inputs_are_checked():
-    with pytest.raises(TypeError, match="closed"):
-        rasterize_mask_screen([[0, 0], [1, 0], [0, 1]], [[0, 1, 2]], (4, 4), closed="yes")
+    tri = ([[0, 0], [1, 0], [0, 1]], [[0, 1, 2]], (4, 4))
+    with pytest.raises(TypeError, match="MaskTopology"):
+        rasterize_mask_screen(*tri, topology="manifold")
+    with pytest.raises(ValueError, match="describes 2 faces"):
+        rasterize_mask_screen(*tri, topology=mask_topology([[0, 1, 2], [0, 2, 1]]))
     with pytest.raises(ValueError, match="faces"):
         rasterize_mask_screen([[0, 0], [1, 0], [0, 1]], [[0, 1]], (4, 4))
     with pytest.raises(ValueError, match="face indices"):
@@ -707,8 +760,10 @@ def test_mask_of_benchmark_meshes_matches_rasterize(data_dir, name, view):
 
     mesh = normalize(load(name))
     assert is_closed_oriented(mesh.faces) == (name != "suzanne")
+    assert mask_topology(mesh.faces).kind == ("open" if name == "suzanne" else "manifold")
     cam = Camera.default(1024 if name == "armadillo" and view == "front" else 384, view)
     full = rasterize(mesh, cam).mask
     assert full.sum() > 1000
     np.testing.assert_array_equal(rasterize_mask(mesh, cam), full)
-    np.testing.assert_array_equal(rasterize_mask(mesh, cam, closed=False), full)
+    for topology in _every_path(mesh.faces):
+        np.testing.assert_array_equal(rasterize_mask(mesh, cam, topology=topology), full)
