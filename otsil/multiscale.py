@@ -106,6 +106,9 @@ class MultiscaleState:
 #: best before they are expanded into their children (the children spread around them).
 _MID_MARGIN = 2.0
 
+#: Iterations over which :func:`_sinkhorn` measures a stall.
+_STALL_WINDOW = 20
+
 
 def _bin(x: np.ndarray, a: np.ndarray, h: float, origin: np.ndarray):
     """Bin points on a grid of cell ``h``; returns (centroids, masses, inverse)."""
@@ -190,8 +193,14 @@ def _cost(x: np.ndarray, y: np.ndarray, rows: np.ndarray, cols: np.ndarray, p: i
     return c if p == 2 else np.sqrt(c, out=c)
 
 
-def _sinkhorn(sup: _Support, kern: np.ndarray, a, b, tol: float, max_iter: int, omega: float):
+def _sinkhorn(
+    sup: _Support, kern: np.ndarray, a, b, tol: float, max_iter: int, omega: float, stall=0.0
+):
     """Scaling iterations on the absorbed kernel ``kern`` until the target marginal is within tol.
+
+    With ``stall`` > 0 they also stop once the error has fallen by less than that
+    fraction over the last ``_STALL_WINDOW`` iterations (a slow, smooth residual
+    that the next, finer level removes faster).
 
     The target scaling is over-relaxed by ``omega`` (reset to 1 if the error
     grows), the source scaling is exact, so the plan's rows sum to ``a``.
@@ -206,11 +215,14 @@ def _sinkhorn(sup: _Support, kern: np.ndarray, a, b, tol: float, max_iter: int, 
     lv = np.zeros(sup.shape[1])
     u = _inverse(K @ b)
     v = np.ones(len(b))
-    it, prev = 0, np.inf
+    it, prev, errs = 0, np.inf, []
     while True:
         ktu = Kt @ (a * u)
         err = float(np.abs(b * v * ktu - b).sum())
+        errs.append(err)
         if err <= tol or it >= max_iter:
+            break
+        if stall and it >= _STALL_WINDOW and err > (1 - stall) * errs[-1 - _STALL_WINDOW]:
             break
         if err > prev:
             omega = 1.0
@@ -443,6 +455,7 @@ def solve_multiscale(
     max_iter: int = 300,
     inner_tol: float = 3e-3,
     inner_iter: int = 300,
+    inner_stall: float = 0.1,
     omega: float = 1.6,
     target_cell: float | None = None,
     relative_blur: float = 0.0,
@@ -487,6 +500,14 @@ def solve_multiscale(
         Cap on the Sinkhorn iterations at the final ε.
     inner_tol, inner_iter : float, int
         Tolerance and iteration cap of the coarser levels.
+    inner_stall : float
+        A coarser level also stops once its error has fallen by less than this
+        fraction over the last 20 iterations (0: never). Far from convergence
+        (Armadillo's first velocity against Suzanne at 1024²) the coarse levels'
+        error stalls near ``inner_tol`` and each level ran into ``inner_iter``;
+        0.1 halved that solve (0.92 → 0.37 s, cost +0.19% against the finest
+        reference, smoothed-gradient cosine 0.9999) and leaves problems that
+        converge normally unchanged (measured on ``bench_transport``).
     omega : float
         Over-relaxation of the target scaling, in [1, 2) (1: plain Sinkhorn); it
         drops to 1 at a level as soon as the error grows.
@@ -633,6 +654,7 @@ def solve_multiscale(
             tol if last else inner_tol,
             max_iter if last else inner_iter,
             omega,
+            0.0 if last else inner_stall,
         )
         f, g = f + eps * lu, g + eps * lv
         g_levels[level] = g
