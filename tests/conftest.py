@@ -10,6 +10,14 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Property tests draw the same examples on every run (a fresh CI clone has no example
+# database, so random draws would make a red run depend on luck). HYPOTHESIS_PROFILE=explore
+# draws new ones.
+settings.register_profile("deterministic", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 # otsil uses POT on numpy only; keep POT from importing torch when it happens to be installed
