@@ -533,9 +533,14 @@ def solve_multiscale(
         σ, coarser than ``blur``. The ε used is reported as ``epsilon``.
     source_cell : float
         As ``target_cell`` for the source, default 0 (the source's points); at
-        most the target's cell. For dense sources such as pixel sets: each
-        point then gets its cell's barycentre, a coupling of the points whose
-        cost adds the source cells' variance.
+        most the target's cell. For dense sources such as pixel sets. The
+        reported cost and the plan are those of the split coupling (the binned
+        cost plus the source cells' variance); the gradient and barycentres
+        move each point with its cell, ``ŷ_i = x_i + (ŷ_cell − x_cell)``: the
+        binned solve's map applied as a translation per cell, leaving out the
+        variance term's gradient, which would pull a cell's points together
+        (so they are not the gradient of the reported cost, nor the returned
+        plan's barycentres).
     warm_start : MultiscaleState, optional
         ``result.state`` of a previous solve. When it was solved against the same
         target (positions and masses) with the same ``cell``, the target's pyramid
@@ -742,7 +747,10 @@ def _finish(
         s_cell, spread = _cells(src, s_level)
         share = a_int * _inverse(src.levels[s_level].a)[s_cell]  # each point's share of its cell
         cost += _dot(mass * _inverse(src.levels[s_level].a), spread)
+        # each point moves with its cell: the cell's barycentre offset from the cell's centroid
+        offset = xs - src.levels[s_level].x[s_cell]
         py, mass = py[s_cell] * share[:, None], mass[s_cell] * share
+        py += mass[:, None] * offset
     if p == 2:
         grad = 2.0 * (a_int[:, None] * xs - py)
     else:

@@ -232,13 +232,34 @@ def test_binned_source_is_a_coupling_close_to_the_points_solve():
     np.testing.assert_allclose(rows, 1 / len(x), rtol=1e-9)
     cols = np.asarray(binned.plan.sum(axis=0)).ravel()
     assert np.abs(cols - 1 / len(y)).sum() == pytest.approx(binned.error, rel=1e-6)
-    # the reported cost and gradient are those of the returned plan of the points
+    # the reported cost is that of the returned plan of the points
     d = x[binned.plan.nonzero()[0]] - y[binned.plan.nonzero()[1]]
     assert binned.cost == pytest.approx(float(binned.plan.data @ (d**2).sum(1)), rel=1e-9)
-    np.testing.assert_allclose(binned.gradient, 2 * (x / len(x) - binned.plan @ y), atol=1e-12)
+    # the gradient moves each point with its 2 px cell: 2 a_i (x_cell − ŷ_cell), the cell's
+    # centroid and barycentre computed here from the plan
+    ij = np.floor((x - np.floor(x.min(0))) / 2.0).astype(int)
+    _, cell = np.unique(ij[:, 0] * 1000 + ij[:, 1], return_inverse=True)
+    w = np.bincount(cell)
+    xc = np.column_stack([np.bincount(cell, x[:, k]) for k in range(2)]) / w[:, None]
+    py = binned.plan @ y * len(x)
+    yc = np.column_stack([np.bincount(cell, py[:, k]) for k in range(2)]) / w[:, None]
+    np.testing.assert_allclose(binned.gradient, 2 * (xc - yc)[cell] / len(x), atol=1e-12)
     assert points.cost < binned.cost < points.cost + 1.0
     cos = _cos(_smoothed_field(x, binned.gradient, 96), _smoothed_field(x, points.gradient, 96))
     assert cos > 0.999
+
+
+def test_binned_source_keeps_a_translation_rigid():
+    """A shifted copy of a pixel set: every binned point's gradient is −2 a t (no pull to the
+    cell centres), as for the solve on the points."""
+    yy, xx = np.mgrid[:64, :64] + 0.5
+    src = (xx - 30) ** 2 + (yy - 32) ** 2 < 18**2
+    x = np.column_stack([xx[src], yy[src]])
+    t = np.array([6.0, -4.0])
+    r = solve_multiscale(x, None, x + t, None, source_cell=2.0)
+    # a cell of 4 pixels has offsets of 0.71 px from its centre: a pull to it would show
+    np.testing.assert_allclose(r.barycenter, x + t, atol=0.25)
+    np.testing.assert_allclose(r.gradient * len(x), np.broadcast_to(-2 * t, x.shape), atol=0.5)
 
 
 def test_relative_blur_stops_early_and_stays_close():
