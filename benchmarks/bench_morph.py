@@ -3,8 +3,8 @@
 Armadillo → Suzanne at 1024² for each strategy (median seconds per stage over
 iterations 2..N), and the demo-sized problem (puppet → blob at 512², 100
 iterations) end to end. The ratio column compares an iteration with one
-1024² rasterization of Armadillo measured in the same run, the floor under
-the evaluation stage.
+1024² rasterization of Armadillo measured in the same run; the floor under
+the evaluation stage is one `rasterize_mask` (the morph's IoU), also timed.
 
     OTSIL_DATA_DIR=../shared/meshes python benchmarks/bench_morph.py [--iters 10]
 """
@@ -23,6 +23,7 @@ from _results import write_section  # noqa: E402
 
 import otsil  # noqa: E402
 from otsil.morph import STAGES  # noqa: E402
+from otsil.raster import mask_topology, rasterize_mask  # noqa: E402
 
 TARGETS = {"vertices": 0.5, "centroids": 0.5, "pixels": 1.0, "diffrast": None}
 
@@ -37,6 +38,11 @@ def main():
     for _ in range(3):
         otsil.rasterize(mesh, cam)
     raster = (time.perf_counter() - t) / 3
+    topology = mask_topology(mesh.faces)
+    t = time.perf_counter()
+    for _ in range(3):
+        rasterize_mask(mesh, cam, topology=topology)
+    mask_s = (time.perf_counter() - t) / 3
     rows = []
     for strategy, target in TARGETS.items():
         r = otsil.morph("armadillo", "suzanne", strategy=strategy, iterations=args.iters, save=None)
@@ -52,7 +58,8 @@ def main():
         "",
         f"Armadillo (99,976 faces) → Suzanne, 1024², default integrator, median over "
         f"iterations 2–{args.iters}. One 1024² rasterization of Armadillo in this run: "
-        f"{raster * 1e3:.0f} ms.",
+        f"{raster * 1e3:.0f} ms; its mask alone (`rasterize_mask`, what *evaluate* runs): "
+        f"{mask_s * 1e3:.0f} ms.",
         "",
         "| strategy | " + " | ".join(STAGES) + " | total | target | total / raster | IoU |",
         "|---|" + "---|" * (len(STAGES) + 4),
@@ -67,6 +74,10 @@ def main():
         "",
         f"Demo-sized problem (puppet → blob, 512², centroids, 100 iterations): {demo_s:.1f} s "
         f"end to end (target ≤ 60 s), final IoU {demo.history[-1].iou:.3f}.",
+        "",
+        f"Stage times are wall clock (the morph's own record): with other processes on the "
+        f"machine they run long. Load average at the end of the run: {os.getloadavg()[0]:.2f} "
+        f"on {os.cpu_count()} cores.",
     ]
     write_section("bench_morph", "\n".join(body))
 

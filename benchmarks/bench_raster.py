@@ -9,6 +9,10 @@ Targets (issue 2): mask + face ids at 1024² ≤ 0.25 s and at 256² ≤ 0.05 s;
 fragments and their incidence matrix at 1024² ≤ 0.5 s. The comparison is the
 obvious alternative: every pixel of every face's bounding box tested by
 floating-point edge functions, z-buffered the same way.
+
+The mask-only path (`rasterize_mask`, issue 6: the morph's evaluation) is
+timed against the full rasterizer in the same run, with its face topology
+built once (as the morph does); its mask is checked equal to the full one.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
 
 import otsil  # noqa: E402
-from otsil.raster import rasterize  # noqa: E402
+from otsil.raster import mask_topology, rasterize, rasterize_mask  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import write_section  # noqa: E402
@@ -111,10 +115,17 @@ def main() -> None:
 
     rows = []
     resolutions = (256, 512, 1024, 2048)
+    topo_s = {}
     for name, mesh in meshes.items():
+        topo_s[name], _, topo = timed(lambda m=mesh: mask_topology(m.faces), 3)
         for res in resolutions if name == "armadillo" else (256, 1024):
             cam = otsil.Camera.default(res)
             t_ids, m_ids, r = timed(lambda m=mesh, c=cam: rasterize(m, c), repeats)
+            t_mask, m_mask, mask = timed(
+                lambda m=mesh, c=cam, t=topo: rasterize_mask(m, c, topology=t), repeats
+            )
+            if not np.array_equal(mask, r.mask):
+                sys.exit(f"rasterize_mask differs from rasterize on {name} at {res}²")
 
             def with_incidence(m=mesh, c=cam):
                 r = rasterize(m, c, fragments=True)
@@ -126,6 +137,8 @@ def main() -> None:
                 "faces": mesh.n_faces,
                 "res": res,
                 "ids": (t_ids, m_ids),
+                "mask": (t_mask, m_mask),
+                "topology": topo.kind,
                 "incidence": (t_inc, m_inc),
                 "pixels": int(r.mask.sum()),
                 "fragments": int(rf.fragments.pixel.size),
@@ -137,6 +150,7 @@ def main() -> None:
             rows.append(row)
             print(
                 f"{name:>14} F={mesh.n_faces:>7} {res:>5}²  ids {t_ids * 1e3:7.1f} ms  "
+                f"mask {t_mask * 1e3:6.1f} ms  "
                 f"fragments+incidence {t_inc * 1e3:7.1f} ms  "
                 f"({row['fragments']} fragments)"
                 + (f"  bbox baseline {row['bbox'][0] * 1e3:7.1f} ms" if "bbox" in row else ""),
@@ -158,16 +172,21 @@ def main() -> None:
         "issue-2 targets "
         "(ids: 256² ≤ 50 ms, 1024² ≤ 250 ms; incidence: 1024² ≤ 500 ms). *bbox* is the "
         "obvious alternative: every bounding-box pixel of every face tested by float "
-        "edge functions (no fill rule), z-buffered the same way.",
+        "edge functions (no fill rule), z-buffered the same way. *mask only* is "
+        "`rasterize_mask` (issue 6: the morph's IoU), the same mask with no depth or face "
+        "ids, from the contour edges on these closed manifolds, its `mask_topology` built "
+        "once outside the timing; *ratio* is mask + face ids over mask only, same run.",
         "",
-        "| mesh | faces | res | mask + face ids | + fragments + incidence | bbox baseline "
-        "| covered pixels | fragments |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| mesh | faces | res | mask + face ids | mask only | ratio | + fragments + incidence "
+        "| bbox baseline | covered pixels | fragments |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for row in rows:
         bb = f"{row['bbox'][0] * 1e3:.1f} ({row['bbox'][1] * 1e3:.1f})" if "bbox" in row else "–"
+        mask = f"{row['mask'][0] * 1e3:.1f} ({row['mask'][1] * 1e3:.1f})"
         lines.append(
             f"| {row['mesh']} | {row['faces']:,} | {row['res']}² | {cell('ids', row)} | "
+            f"{mask} | {row['ids'][0] / row['mask'][0]:.1f} | "
             f"{cell('incidence', row)} | {bb} | {row['pixels']:,} | {row['fragments']:,} |"
         )
     differ = {r["res"]: r["bbox_differ"] for r in rows if "bbox_differ" in r}
@@ -177,7 +196,12 @@ def main() -> None:
         "Pixels where the baseline's mask differs from `rasterize`'s: "
         + ", ".join(f"{n} at {res}²" for res, n in differ.items())
         + ". Times scale with faces (per-face set-up) plus covered (face, row) "
-        "pairs and fragments (per-pixel work).",
+        "pairs and fragments (per-pixel work). `rasterize_mask` equals `rasterize`'s mask "
+        "on every row (checked in the run); topology kinds: "
+        + ", ".join(sorted({f"{r['mesh']} {r['topology']}" for r in rows}))
+        + "; building it (once per morph): "
+        + ", ".join(f"{n} {t * 1e3:.0f} ms" for n, t in topo_s.items())
+        + ".",
         "",
         f"Load average at the end of the run: {load[0]:.2f} on {os.cpu_count()} cores.",
     ]

@@ -40,6 +40,17 @@ floating-point: on a sliver its error grows like ε·(depth range)·(length /
 width), about 1e-9 of the depth range for a face 10 pixels long and 1e-6
 pixel wide; a sliver whose float area rounds to zero (while its exact
 area does not) gets the constant depth of its first corner.
+
+Mask only
+---------
+:func:`rasterize_mask` returns the same mask with no depths, face ids or
+fragments, from the same exact spans counted by running sums along the rows.
+On faces forming a closed, consistently oriented surface
+(:func:`mask_topology`; self-intersections allowed) it counts the faces of
+one screen orientation only — every covered centre is covered by both
+orientations, the projection's degree being zero — and on a 2-manifold
+scans just the contour edges between the two orientations, as winding
+numbers.
 """
 
 from __future__ import annotations
@@ -549,6 +560,8 @@ def _contour_mask(uv, faces, topo: MaskTopology, h, w) -> np.ndarray | None:
         return None
     n_rows = n_rows[live]
     tx, ty, lx, ly, up, r0, tol = (t[live] for t in (tx, ty, lx, ly, up, r0, tol))
+    # No overflow: coordinates are below ~1e13 pixels (else tol is wide) and an
+    # edge crossing a row centre (>= 0.5) is at least 2^-54 tall.
     slope = (lx - tx) / (ly - ty)
     p_edge = np.repeat(np.arange(live.size), n_rows)
     p_row = np.arange(p_edge.size) - (np.cumsum(n_rows) - n_rows - r0)[p_edge]
