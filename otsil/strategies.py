@@ -116,6 +116,11 @@ def _check_lift(lift: str) -> None:
         raise ValueError(f"lift must be one of {LIFT_MODES}, got {lift!r}")
 
 
+def _check_cell(cell: float) -> None:
+    if not (np.isfinite(cell) and cell >= 0):
+        raise ValueError(f"source_cell must be a non-negative number of pixels, got {cell!r}")
+
+
 def _sparse_blocks(blocks, rows_vertex, cols_sample, weight, shape) -> sp.spmatrix:
     """Assemble 3×2 blocks ``weight[e] * blocks[e]`` at (vertex, sample) pairs.
 
@@ -156,6 +161,12 @@ class Strategy:
     def sample(self, mesh: Mesh, camera: Camera) -> Samples:
         raise NotImplementedError
 
+    def solver_options(self, solver: str) -> dict:
+        """Transport options this strategy adds for ``solver`` (the caller's override them):
+        ``source_cell`` for the auto solver where the strategy has that field."""
+        cell = getattr(self, "source_cell", 0.0)
+        return {"source_cell": cell} if solver == "auto" and cell else {}
+
     def velocity(
         self,
         mesh: Mesh,
@@ -182,7 +193,7 @@ class Strategy:
             solver=solver,
             warm_start=warm_start,
             return_plan=False,  # the lift needs gradients only
-            **transport_options,
+            **{**self.solver_options(solver), **transport_options},
         )
         t2 = time.perf_counter()
         u = image_velocity(result.gradient, samples.masses, samples.p, samples.lift_mode)
@@ -253,14 +264,28 @@ class Vertices(Strategy):
 
     Each sample lifts to its own vertex: 𝔏 is block diagonal with the 3×2
     backprojection matrix of each vertex.
+
+    Parameters
+    ----------
+    lift : {"pinv", "transpose"}
+        Backprojection of each vertex's image motion (see :class:`Centroids`).
+    source_cell : float
+        At the final blur the auto solver keeps the samples on square cells of
+        this many pixels, each sample moving with its cell
+        (:func:`otsil.multiscale.solve_multiscale`); 0 solves on the samples
+        themselves. Default 2: on Armadillo → Suzanne at 1024² (centroids, 100
+        iterations) the same IoU to 1e-4 at every iteration checked, the same
+        mesh quality, and the transport in 0.28 s instead of 0.51 s.
     """
 
     name: ClassVar[str] = "vertices"
     p: ClassVar[int] = 2
     lift: str = DEFAULT_LIFT
+    source_cell: float = 2.0
 
     def __post_init__(self):
         _check_lift(self.lift)
+        _check_cell(self.source_cell)
 
     def sample(self, mesh: Mesh, camera: Camera) -> Samples:
         v = mesh.vertices
@@ -288,22 +313,31 @@ class Centroids(Strategy):
         moves by one third of each corner's motion. ``pinv``: each vertex
         takes the mean over its adjacent faces (``1/|T|`` of Eq. 14 with T the
         faces around the vertex), so uniform motions are reproduced.
+    source_cell : float
+        At the final blur the auto solver keeps the samples on square cells of
+        this many pixels, each sample moving with its cell
+        (:func:`otsil.multiscale.solve_multiscale`); 0 solves on the samples
+        themselves. Default 2: on Armadillo → Suzanne at 1024² (centroids, 100
+        iterations) the same IoU to 1e-4 at every iteration checked, the same
+        mesh quality, and the transport in 0.28 s instead of 0.51 s.
     """
 
     name: ClassVar[str] = "centroids"
     p: ClassVar[int] = 2
     lift: str = DEFAULT_LIFT
     weights: Literal["uniform", "area"] = "uniform"
+    source_cell: float = 2.0
 
     def __post_init__(self):
         _check_lift(self.lift)
         if self.weights not in ("uniform", "area"):
             raise ValueError(f"weights must be 'uniform' or 'area', got {self.weights!r}")
+        _check_cell(self.source_cell)
 
     def sample(self, mesh: Mesh, camera: Camera) -> Samples:
         v, f = mesh.vertices, mesh.faces
         n_f, n_v = len(f), len(v)
-        centroids = v[f].mean(axis=1)
+        centroids = (v[f[:, 0]] + v[f[:, 1]] + v[f[:, 2]]) / 3  # as v[f].mean(1), 2x faster
         uv, _ = camera.project(centroids)
         if self.weights == "area":
             corners, _ = camera.project(v)

@@ -480,3 +480,27 @@ def test_pixels_p2_transports_the_same_samples_quadratically():
     # the lifted vectors are the barycentric displacements ŷ − x
     u = image_velocity(est.transport.gradient, s.masses, 2, "pinv")
     np.testing.assert_allclose(u, est.transport.barycenter - s.positions, atol=1e-9)
+
+
+@pytest.mark.parametrize("cls", [Vertices, Centroids])
+def test_point_strategies_bin_samples_only_for_the_auto_solver(cls, monkeypatch):
+    import importlib
+
+    ot_mod = importlib.import_module("otsil.transport")  # ``otsil.transport`` is the function
+    seen = []
+
+    def spy(*args, **kwargs):
+        seen.append((kwargs.get("solver"), kwargs.get("source_cell")))
+        return real(*args, **kwargs)
+
+    real = ot_mod.transport
+    monkeypatch.setattr(ot_mod, "transport", spy)
+    mesh = random_mesh(np.random.default_rng(0))
+    cam = Camera.default(32)
+    target = rasterize(mesh, cam).mask
+    cls().velocity(mesh, cam, target, solver="auto")
+    cls().velocity(mesh, cam, target, solver="auto", source_cell=0.0)
+    cls(source_cell=1.0).velocity(mesh, cam, target, solver="exact")
+    assert seen == [("auto", 2.0), ("auto", 0.0), ("exact", None)]
+    with pytest.raises(ValueError, match="source_cell"):
+        cls(source_cell=-1.0)
