@@ -42,6 +42,7 @@ __all__ = [
     "Vertices",
     "Centroids",
     "Pixels",
+    "PixelsW1",
     "PixelsW2",
     "STRATEGIES",
     "make_strategy",
@@ -384,11 +385,19 @@ class _PixelFragments:
 class Pixels(Strategy):
     """Pixel centres of the rendered source silhouette, uniform mass (Eq. 9–10).
 
-    The defaults are the paper's (W1, p = 1) with face means. On Armadillo →
-    Suzanne at 1024² they pass IoU 0.8 early and then plateau near 0.8; ``p=2,
-    average="sum"`` (:class:`PixelsW2`, registered as ``"pixels-w2"``) meets
-    issue 6's acceptance there: IoU 0.904 at 50 and 0.968 at 200 against 0.782
-    and 0.806 (``benchmarks/bench_pixels.py``).
+    The defaults (``p=2, average="sum"``) are otsil's choice, not the paper's:
+    the paper's Eq. 9–10 transport the pixels with W1 and pool them by face
+    means, which is :class:`PixelsW1` (``"pixels-w1"``). On Armadillo →
+    Suzanne at 1024² with Large Steps, this default reaches IoU 0.829 / 0.846 /
+    0.905 / 0.947 / 0.977 at iterations 10 / 25 / 50 / 100 / 200 (0.8 first at
+    iteration 3, 0.95 at 101; 0.29 s per iteration), meeting issue 6's
+    acceptance (0.8 within 50, 0.95 by 200), where the paper's W1 version
+    plateaus: 0.805 / 0.771 / 0.782 / 0.810 / 0.806 (``docs/results.md``,
+    metamorphosis). W2 gives a unique plan and barycentric velocities that
+    shrink as the silhouettes meet; W1 moves every pixel outside the overlap
+    at unit speed. The sum pooling makes the velocity's size grow with the
+    pixels per face: use it with a scale-free integrator (Large Steps, Adam),
+    or a step size tuned for it with plain gradient descent.
 
     Parameters
     ----------
@@ -403,7 +412,7 @@ class Pixels(Strategy):
         are always given in the camera's pixel units, so they compare with
         its target (see :meth:`velocity` for how the target is pooled).
     p : {1, 2}
-        Cost exponent. 1 is the paper's (Eq. 10 uses ∇W¹): each pixel outside
+        Cost exponent, default 2. 1 is the paper's (Eq. 10 uses ∇W¹): each pixel outside
         the overlap moves at unit speed, whatever its distance, and at the
         plateau (IoU ≈ 0.8) the lifted W1 velocity no longer lowers W1. 2
         transports the same samples quadratically: a unique plan and
@@ -416,7 +425,8 @@ class Pixels(Strategy):
         target move. ``"relay"``: every source pixel a transport segment passes
         through relays up to its own mass along it (see Notes).
     average : {"all", "moving", "sum"}
-        How Eq. 10 pools pixels into faces and faces into vertices. ``"all"``:
+        How Eq. 10 pools pixels into faces and faces into vertices, default
+        ``"sum"``. ``"all"`` (the paper's, with :class:`PixelsW1`):
         each face takes the mean over the pixels in its cone, each vertex the
         mean over its adjacent faces that received any. ``"moving"``: the same
         counting only pixels with a nonzero velocity (and faces that received
@@ -458,9 +468,9 @@ class Pixels(Strategy):
     name: ClassVar[str] = "pixels"
     lift: str = DEFAULT_LIFT
     resolution: int | tuple[int, int] | None = 256
-    p: int = 1
+    p: int = 2
     plan: Literal["solver", "relay"] = "solver"
-    average: Literal["all", "moving", "sum"] = "all"
+    average: Literal["all", "moving", "sum"] = "sum"
 
     def __post_init__(self):
         _check_lift(self.lift)
@@ -469,7 +479,9 @@ class Pixels(Strategy):
         if self.plan not in PIXEL_PLANS:
             raise ValueError(f"plan must be one of {PIXEL_PLANS}, got {self.plan!r}")
         if self.plan == "relay" and self.p != 1:
-            raise ValueError("plan='relay' chooses among W1 plans; use it with p=1")
+            raise ValueError(
+                "plan='relay' chooses among W1 plans; use it with p=1 (PixelsW1, 'pixels-w1')"
+            )
         if self.average not in PIXEL_AVERAGES:
             raise ValueError(f"average must be one of {PIXEL_AVERAGES}, got {self.average!r}")
 
@@ -633,19 +645,34 @@ class Pixels(Strategy):
 
 
 @dataclass(frozen=True)
-class PixelsW2(Pixels):
-    """Pixel samples transported with W2, pooled by Eq. 10 as printed (face sums).
+class PixelsW1(Pixels):
+    """The paper's pixel strategy: W1 transport, face means (Eq. 9–10).
 
-    :class:`Pixels` with ``p=2, average="sum"``, registered as ``"pixels-w2"``
-    (``otsil.morph(..., strategy="pixels-w2")``): the variant that meets
-    issue 6's acceptance on Armadillo → Suzanne at 1024² with Large Steps
-    (IoU 0.828 / 0.904 / 0.968 at 10 / 50 / 200). Use it with a scale-free
-    integrator (Large Steps, Adam): its velocities are not in pixel units.
+    :class:`Pixels` with ``p=1, average="all"``, registered as
+    ``"pixels-w1"``: each pixel outside the overlap moves at unit speed (the
+    mean unit direction of its mass), each face takes the mean over the pixels
+    in its cone, each vertex the mean over its adjacent faces that received
+    any, so a uniform image motion lifts to that motion. On Armadillo →
+    Suzanne at 1024² with Large Steps it passes IoU 0.8 early and then
+    plateaus: 0.805 / 0.771 / 0.782 / 0.810 / 0.806 at 10 / 25 / 50 / 100 / 200
+    (``docs/results.md``); the paper-reproduction experiments use it.
+    ``plan="relay"`` needs it (or ``p=1``).
+    """
+
+    name: ClassVar[str] = "pixels-w1"
+    p: int = 1
+    average: Literal["all", "moving", "sum"] = "all"
+
+
+@dataclass(frozen=True)
+class PixelsW2(Pixels):
+    """An alias of :class:`Pixels` (W2, face sums), registered as ``"pixels-w2"``.
+
+    The same defaults as :class:`Pixels` (``p=2, average="sum"``); kept so that
+    the name under which the W2 variant was introduced still works.
     """
 
     name: ClassVar[str] = "pixels-w2"
-    p: int = 2
-    average: Literal["all", "moving", "sum"] = "sum"
 
 
 def _relay_gradient(frags: _PixelFragments, masses: np.ndarray, y: np.ndarray, plan) -> np.ndarray:
@@ -697,7 +724,7 @@ def _relay_gradient(frags: _PixelFragments, masses: np.ndarray, y: np.ndarray, p
 
 
 def make_strategy(strategy: str | Strategy, **params) -> Strategy:
-    """A strategy from its registry name (``"pixels"``, ``"vertices"``, ``"centroids"``, …)."""
+    """A strategy from its registry name (``"pixels"``, ``"pixels-w1"``, ``"centroids"``, …)."""
     if isinstance(strategy, Strategy):
         if params:
             raise TypeError("parameters go with a strategy name, not a strategy instance")

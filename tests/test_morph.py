@@ -20,13 +20,15 @@ def ellipse_mask(res=RES, centre=(0.62, 0.45), radii=(0.22, 0.3)):
     return ((x - centre[0]) / radii[0]) ** 2 + ((y - centre[1]) / radii[1]) ** 2 <= 1
 
 
-@pytest.mark.parametrize("strategy", ["vertices", "centroids", "pixels"])
+@pytest.mark.parametrize("strategy", ["vertices", "centroids", "pixels", "pixels-w1"])
 @pytest.mark.parametrize("integrator", ["largesteps", "adam", "gd"])
 def test_iou_rises_for_every_strategy_and_integrator(strategy, integrator):
     source = shapes.sphere(subdivisions=2)
     target = ellipse_mask()
     options = {"gd": {"lr": 0.5}, "adam": {"lr": 0.04}, "largesteps": {"lr": 0.15}}[integrator]
     if integrator == "gd" and strategy == "pixels":
+        options = {"lr": 0.05}  # W2 with face sums: a face adds up its pixels' displacements
+    if integrator == "gd" and strategy == "pixels-w1":
         options = {"lr": 8.0}  # W1 velocities are mean unit directions: at most 1 px long
     result = morph(
         source,
@@ -35,7 +37,7 @@ def test_iou_rises_for_every_strategy_and_integrator(strategy, integrator):
         integrator=integrator,
         iterations=12,
         integrator_options=options,
-        strategy_options={"resolution": 64} if strategy == "pixels" else None,
+        strategy_options={"resolution": 64} if strategy.startswith("pixels") else None,
     )
     scores = result.iou
     assert len(scores) == 13 and result.stopped == "iterations"

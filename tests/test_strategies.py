@@ -15,6 +15,8 @@ from otsil.strategies import (
     STRATEGIES,
     Centroids,
     Pixels,
+    PixelsW1,
+    PixelsW2,
     Vertices,
     image_velocity,
     make_strategy,
@@ -97,8 +99,8 @@ def _moved_projection(mesh, camera, velocity, h):
     return (after - before) / h
 
 
-# the mean pooling of "pixels" reproduces uniform motions; "pixels-w2" (sum pooling) does not
-@pytest.mark.parametrize("name", ["vertices", "centroids", "pixels"])
+# the mean pooling of "pixels-w1" reproduces uniform motions; "pixels" (sum pooling) does not
+@pytest.mark.parametrize("name", ["vertices", "centroids", "pixels-w1"])
 def test_uniform_translation_lifts_to_that_translation_orthographic(name):
     rng = np.random.default_rng(3)
     mesh = random_mesh(rng, subdivisions=2, jitter=0.0)
@@ -114,7 +116,7 @@ def test_uniform_translation_lifts_to_that_translation_orthographic(name):
     )
 
 
-@pytest.mark.parametrize("name", ["vertices", "centroids", "pixels"])
+@pytest.mark.parametrize("name", ["vertices", "centroids", "pixels-w1"])
 def test_uniform_translation_lifts_to_that_translation_perspective(name):
     rng = np.random.default_rng(4)
     mesh = random_mesh(rng, subdivisions=3, jitter=0.0)
@@ -131,7 +133,7 @@ def test_uniform_translation_lifts_to_that_translation_perspective(name):
 
 @settings(max_examples=20, deadline=None)
 @given(
-    name=st.sampled_from(["vertices", "centroids", "pixels", "pixels-w2"]),
+    name=st.sampled_from(["vertices", "centroids", "pixels", "pixels-w1"]),
     lift=st.sampled_from(["pinv", "transpose"]),
     seed=st.integers(0, 2**31 - 1),
     alpha=st.floats(-3, 3),
@@ -211,10 +213,11 @@ def _inside(tri, pt):
     return all(x > 0 for x in d) or all(x < 0 for x in d)
 
 
-def test_pixel_lift_reaches_every_face_in_the_visual_cone():
+@pytest.mark.parametrize("cls", [Pixels, PixelsW1])
+def test_pixel_lift_reaches_every_face_in_the_visual_cone(cls):
     mesh = two_layer_mesh()
     camera = Camera.look_at((0, 0, 3), fov=40, resolution=24)
-    s = Pixels(resolution=None).sample(mesh, camera)
+    s = cls(resolution=None).sample(mesh, camera)
     uv, depth = camera.project(mesh.vertices)
     rng = np.random.default_rng(0)
     layers = []
@@ -232,7 +235,7 @@ def test_pixel_lift_reaches_every_face_in_the_visual_cone():
 def test_pixel_vertex_velocity_is_mean_of_adjacent_face_velocities():
     mesh = two_layer_mesh()
     camera = Camera.look_at((0.1, 0.2, 3), fov=40, resolution=20)
-    strategy = Pixels(resolution=None, average="all")
+    strategy = PixelsW1(resolution=None)  # the paper's face means
     s = strategy.sample(mesh, camera)
     rng = np.random.default_rng(1)
     u = rng.normal(size=(s.n, 2))
@@ -263,11 +266,14 @@ def test_pixel_vertex_velocity_is_mean_of_adjacent_face_velocities():
 
 def test_registry_and_bad_names():
     assert {"pixels", "vertices", "centroids"} <= set(STRATEGIES)
-    assert make_strategy("vertices").p == 2 and make_strategy("pixels").p == 1
-    px = make_strategy("pixels")
-    assert (px.average, px.plan) == ("all", "solver")  # the paper's
-    w2 = make_strategy("pixels-w2")
-    assert (w2.p, w2.average, w2.plan) == (2, "sum", "solver")
+    assert make_strategy("vertices").p == 2
+    px = make_strategy("pixels")  # otsil's default: W2, face sums
+    assert type(px) is Pixels and (px.p, px.average, px.plan) == (2, "sum", "solver")
+    w1 = make_strategy("pixels-w1")  # the paper's: W1, face means
+    assert type(w1) is PixelsW1 and (w1.p, w1.average, w1.plan) == (1, "all", "solver")
+    w2 = make_strategy("pixels-w2")  # the alias under which W2 was introduced
+    assert type(w2) is PixelsW2 and (w2.p, w2.average, w2.plan) == (2, "sum", "solver")
+    assert PixelsW1(plan="relay").plan == "relay"
     with pytest.raises(ValueError, match="unknown strategy"):
         make_strategy("voxels")
     with pytest.raises(ValueError, match="lift must be"):
@@ -430,16 +436,18 @@ def test_pixel_options_are_checked():
     with pytest.raises(ValueError, match="plan must be"):
         Pixels(plan="nearest")
     with pytest.raises(ValueError, match="use it with p=1"):
-        Pixels(p=2, plan="relay")
+        Pixels(plan="relay")  # the default is W2
+    with pytest.raises(ValueError, match="use it with p=1"):
+        PixelsW1(p=2, plan="relay")
     with pytest.raises(ValueError, match="average must be"):
         Pixels(average="some")
 
 
 def test_pixel_sum_pooling_is_eq10_as_printed():
-    """``average="sum"``: face = sum over its pixels, vertex = (1/|T|) Σ over all its faces."""
+    """``average="sum"`` (default): face = Σ over its pixels, vertex = (1/|T|) Σ over its faces."""
     mesh = two_layer_mesh()
     camera = Camera.look_at((0.1, 0.2, 3), fov=40, resolution=20)
-    strategy = Pixels(resolution=None, average="sum")
+    strategy = Pixels(resolution=None)
     s = strategy.sample(mesh, camera)
     u = np.random.default_rng(8).normal(size=(s.n, 2))
     uv, _ = camera.project(mesh.vertices)
@@ -458,7 +466,7 @@ def test_pixel_sum_pooling_is_eq10_as_printed():
     got = (s.lift @ u.ravel()).reshape(-1, 3)
     np.testing.assert_allclose(got, expected, rtol=1e-8, atol=1e-12)
     # and it is not the mean rule: faces covering several pixels weigh more
-    mean = Pixels(resolution=None, average="all").sample(mesh, camera).lift @ u.ravel()
+    mean = PixelsW1(resolution=None).sample(mesh, camera).lift @ u.ravel()
     assert not np.allclose(got, mean.reshape(-1, 3))
 
 
@@ -468,7 +476,7 @@ def test_pixels_p2_transports_the_same_samples_quadratically():
     camera = Camera.default(32)
     target = np.zeros((32, 32), bool)
     target[9:20, 11:24] = True
-    est = Pixels(p=2, resolution=None).velocity(mesh, camera, target, solver="exact")
+    est = Pixels(resolution=None).velocity(mesh, camera, target, solver="exact")  # p=2 default
     s = est.samples
     assert s.p == 2 and est.transport.p == 2
     # independent: exact W2² between the same pixel centres and the target's
