@@ -19,12 +19,13 @@ def test_integrators_quick(tmp_path):
 
     run_experiment("integrators", tmp_path, quick=True)
     for name in ["integrators.json", "integrators.csv", "iou.png", "final_meshes.png",
-                 "filmstrip_pixels,_Adam.png", "filmstrip_centroids,_Large_Steps.png"]:  # fmt: skip
+                 "filmstrip_pixels-w1,_Adam.png",
+                 "filmstrip_centroids,_Large_Steps.png"]:  # fmt: skip
         assert (tmp_path / name).stat().st_size > 0, name
     doc = json.loads((tmp_path / "integrators.json").read_text())
     rows = doc["rows"]
     assert {(r["strategy"], r["integrator"]) for r in rows} == {
-        (s, i) for s in ("pixels", "vertices", "centroids") for i in ("largesteps", "adam")
+        (s, i) for s in ("pixels-w1", "vertices", "centroids") for i in ("largesteps", "adam")
     }
     for r in rows:
         curve = doc["iou"][r["method"]]

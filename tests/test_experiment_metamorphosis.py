@@ -9,7 +9,7 @@ import numpy as np
 
 from otsil.experiments import EXPERIMENTS, run_experiment
 
-METHODS = ["pixels", "vertices", "centroids", "diffrast"]
+METHODS = ["pixels-w1", "pixels", "vertices", "centroids", "diffrast"]  # W1 (paper), W2 (default)
 
 
 def test_metamorphosis_quick_writes_sane_outputs(tmp_path, data_dir):

@@ -16,8 +16,9 @@ def test_resolution_quick_writes_sane_outputs(tmp_path, data_dir):
         assert (tmp_path / name).stat().st_size > 0, name
     doc = json.loads((tmp_path / "resolution.json").read_text())
     rows = doc["rows"]
-    groups = {g: [r for r in rows if r["group"] == g] for g in ("pixels", "vertices", "centroids")}
-    assert [r["setting"] for r in groups["pixels"]] == list(QUICK["pixel_resolutions"])
+    names = ("pixels-w1", "vertices", "centroids")
+    groups = {g: [r for r in rows if r["group"] == g] for g in names}
+    assert [r["setting"] for r in groups["pixels-w1"]] == list(QUICK["pixel_resolutions"])
     for g in ("vertices", "centroids"):
         faces = [r["n_faces"] for r in groups[g]]
         # base, 1x, 2x tessellation: each level has four times the faces

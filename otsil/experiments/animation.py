@@ -3,8 +3,8 @@
 Render the Armadillo's silhouette with the front camera, cut the arm on the
 image's left (as seen by that camera) out with a box and turn it about the
 armpit (:func:`otsil.edit.rotate_region` with ``region``), then morph the
-mesh to the edited silhouette with the pixel strategy (the paper: "most
-appropriate for this task") and Large Steps.
+mesh to the edited silhouette with the paper's pixel strategy (``pixels-w1``:
+W1, face means; the paper: "most appropriate for this task") and Large Steps.
 
 Reported: IoU to the edited mask per iteration, and how far the vertices
 *outside the edited region* moved, as the median and 95th percentile of
@@ -143,9 +143,9 @@ def run(out, quick: bool = False) -> dict:
     write_mask(out / "edited.png", edited, overwrite=True)
     rows, runs = [], []
     for lr in cfg["lrs"]:
-        label = f"pixels, largesteps lr {lr:g}"
+        label = f"pixels-w1, largesteps lr {lr:g}"
         t = time.process_time()
-        r = run_morph(mesh, edited, "pixels", label=label, iterations=cfg["iterations"],
+        r = run_morph(mesh, edited, "pixels-w1", label=label, iterations=cfg["iterations"],
                       resolution=cfg["resolution"], camera=camera, normalize=False,
                       save=cfg["save_every"], integrator_options={"lr": lr},
                       strategy_options={"resolution": None}, patience=cfg["patience"],

@@ -1,8 +1,8 @@
 """Impact of the regularised integrator (paper §4.1, Fig. 5): Igea → Lucy, filtered or not.
 
-Three strategies (pixels, vertices, centroids) × two integrators: Large
-Steps (the library defaults, λ = 19, lr 0.3) and Adam without filtering
-(lr 1e-2, the library default). Each run is measured by IoU per iteration,
+Three strategies (``pixels-w1``, the paper's W1 pixel strategy; vertices;
+centroids) × two integrators: Large Steps (the library defaults, λ = 19,
+lr 0.3) and Adam without filtering (lr 1e-2, the library default). Each run is measured by IoU per iteration,
 the structural measures of its final mesh (:func:`otsil.quality.mesh_quality`:
 collapsed faces, edge-length ratios, self-intersecting face pairs, volume
 ratio) and the jaggedness of its final silhouette
@@ -35,7 +35,7 @@ from otsil.experiments._common import (
 from otsil.io import atomic_path
 from otsil.quality import silhouette_jaggedness
 
-STRATEGIES = ("pixels", "vertices", "centroids")
+STRATEGIES = ("pixels-w1", "vertices", "centroids")
 INTEGRATORS = {"largesteps": "Large Steps", "adam": "Adam"}
 FULL = dict(resolution=512, iterations=100, max_faces=20_000, save=(0, 10, 25, 50, 100),
             checkpoints=(10, 25, 50, 100), jaggedness_sigma=2.0)  # fmt: skip
@@ -83,7 +83,7 @@ def run(out, quick: bool = False) -> dict:
 def _options(strategy: str) -> dict | None:
     # the pixel strategy renders at the camera's resolution: a coarser render pools the
     # target onto its grid, and the W1 velocities then never settle (docs/results.md, animation)
-    return {"resolution": None} if strategy == "pixels" else None
+    return {"resolution": None} if strategy.startswith("pixels") else None
 
 
 def _final_grid(runs, target, camera, path, resolution: int):

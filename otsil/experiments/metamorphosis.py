@@ -1,14 +1,16 @@
 """Metamorphosis (paper §4.1, Fig. 4): Armadillo → Suzanne, transport strategies vs the baseline.
 
-Four velocity estimators share one loop and one integrator (Large Steps,
-its defaults): pixels (W1), vertices (W2), centroids (W2), and the
-differentiable-rasterization baseline (``diffrast``). The target is
-Suzanne's silhouette at 1024² from the default front camera; each method
-runs 200 iterations.
+Five velocity estimators share one loop and one integrator (Large Steps,
+its defaults), each labelled by its registry name: ``pixels-w1`` (the
+paper's pixel strategy: W1, face means), ``pixels`` (otsil's default pixel
+strategy, not in the paper: W2, face sums), ``vertices`` (W2), ``centroids``
+(W2), and the differentiable-rasterization baseline (``diffrast``). The
+target is Suzanne's silhouette at 1024² from the default front camera; each
+method runs 200 iterations.
 
 Outputs in ``out``:
 
-- ``metamorphosis_iou.png``: IoU per iteration of the four methods;
+- ``metamorphosis_iou.png``: IoU per iteration of the methods;
 - ``metamorphosis_filmstrip_<method>.png``: shaded meshes at iterations
   0, 10, 25, 50, 100, 200 with the target's outline;
 - ``metamorphosis_quality.png``: collapsed-face share and self-intersections
@@ -52,10 +54,10 @@ from otsil.mesh import face_areas
 __all__ = ["run", "FULL", "QUICK", "region_collapse"]
 
 FULL = dict(source="armadillo", target="suzanne", max_faces=None, resolution=1024,
-            iterations=200, methods=("pixels", "vertices", "centroids", "diffrast"),
+            iterations=200, methods=("pixels-w1", "pixels", "vertices", "centroids", "diffrast"),
             save=(0, 10, 25, 50, 100, 200))  # fmt: skip
 QUICK = dict(source="armadillo", target="suzanne", max_faces=2000, resolution=128,
-             iterations=25, methods=("pixels", "vertices", "centroids", "diffrast"),
+             iterations=25, methods=("pixels-w1", "pixels", "vertices", "centroids", "diffrast"),
              save=(0, 5, 10, 25))  # fmt: skip
 
 

@@ -1,8 +1,8 @@
 """Resolution (paper Fig. 2): how each strategy's convergence depends on its sampling density.
 
-- **pixels**: the source silhouette rendered at 128², 256², 512²
-  (``Pixels(resolution=r)``, the target pooled to the same grid) on the full
-  Armadillo;
+- **pixels-w1** (the paper's pixel strategy, W1 with face means): the
+  source silhouette rendered at 128², 256², 512² (``PixelsW1(resolution=r)``,
+  the target pooled to the same grid) on the full Armadillo;
 - **vertices** and **centroids**: a base mesh and its one- and two-level
   midpoint tessellations (:func:`otsil.mesh.subdivide`: same surface, 4× and
   16× the faces). The base mesh is Armadillo decimated to 2,000 faces
@@ -56,14 +56,14 @@ def run(out, quick: bool = False) -> dict:
     common = dict(iterations=cfg["iterations"], resolution=cfg["resolution"], save=None,
                   normalize=False)  # fmt: skip
     full, target = load_mesh_pair(cfg["source"], cfg["target"], cfg.get("pixel_max_faces"))
-    groups: dict[str, list[Run]] = {"pixels": []}
+    groups: dict[str, list[Run]] = {"pixels-w1": []}
     for r in cfg["pixel_resolutions"]:
-        groups["pixels"].append(
+        groups["pixels-w1"].append(
             run_morph(
                 full,
                 target,
-                "pixels",
-                label=f"pixels {r}²",
+                "pixels-w1",
+                label=f"pixels-w1 {r}²",
                 strategy_options={"resolution": r},
                 **common,
             )  # fmt: skip
