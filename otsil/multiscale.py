@@ -27,8 +27,13 @@ source marginal is exact and its target marginal's L1 error, reported as
 absorbed into the kernel, so small blurs (below a pixel on pixel grids) stay
 finite; they converge slowly there and say so (``converged=False``).
 
+Coarse levels only prepare the finer ones: they stop at ``inner_tol``, or
+once their error stalls (``inner_stall``), leaving a smooth residual that the
+next level removes faster than the coarse one would.
+
 A warm start (the deformation loop solves a moved source against the same
-target) reuses the target's pyramid. Its potentials are not reused: between
+target) reuses the target's pyramid and its cells' variances. Its potentials
+are not reused: between
 two loop iterations the potentials move by hundreds of ε at a 1 px blur
 (sources move several pixels), so starting from them was measured to be no
 better than the coarse-to-fine start, and at worst it underflows.
