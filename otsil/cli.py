@@ -17,7 +17,8 @@ __all__ = ["main"]
 
 USER_ERRORS = (ValueError, TypeError, OSError)
 #: Large Steps step size of ``otsil animate``: an edit moves a part a little, and the library
-#: default (0.3, for metamorphoses) makes the pixel strategy overshoot (docs/results.md, animation).
+#: default (0.3, for metamorphoses) makes the pixel strategies overshoot (docs/results.md,
+#: animation, for W1; W2 at 256² likewise: best IoU 0.971 at 0.01, never above the start at 0.3).
 ANIMATE_LR = 0.01
 
 
@@ -205,14 +206,15 @@ def cmd_animate(args: argparse.Namespace) -> int:
     from otsil.metrics import check_mask
     from otsil.morph import morph
     from otsil.report import write_history
-    from otsil.strategies import make_strategy
+    from otsil.strategies import Pixels, make_strategy
 
     target = check_mask(read_mask(args.edited), "edited mask")
     out = Path(args.out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.force:
         raise ValueError(f"output folder {out} exists and is not empty; pass --force or pick --out")
     source = _load_source(args.mesh, not args.no_normalize)
-    make_strategy(args.strategy)  # refuse a bad name before anything is written
+    # refuse a bad name before anything is written; --pixel-res goes to every pixel strategy
+    pixels = isinstance(make_strategy(args.strategy), Pixels)
     if args.integrator not in INTEGRATORS:
         raise ValueError(
             f"unknown integrator {args.integrator!r}; choose one of {', '.join(INTEGRATORS)}"
@@ -240,7 +242,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
         normalize=False,
         save=args.save_every,
         integrator_options=None if lr is None else {"lr": lr},
-        strategy_options={"resolution": args.pixel_res} if args.strategy == "pixels" else None,
+        strategy_options={"resolution": args.pixel_res} if pixels else None,
         callback=lambda record, mesh: write_frame(record.iteration, mesh),
         progress=not args.quiet,
     )
@@ -295,7 +297,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--strategy",
         default="centroids",
-        help="pixels, vertices, centroids (OT) or diffrast (the rasterizer baseline)",
+        help="centroids (default), vertices, pixels (W2, otsil's), pixels-w1 (W1, the paper's) "
+        "or diffrast (the rasterizer baseline)",
     )
     p.add_argument("--integrator", default="largesteps", help="largesteps, adam or gd")
     p.add_argument("--iters", type=_positive_int, default=100, help="maximum iterations")
@@ -356,7 +359,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("edited", help="the edited silhouette (PNG; its size sets the resolution)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--iters", type=_positive_int, default=100, help="iterations")
-    p.add_argument("--strategy", default="pixels", help="pixels (default), vertices, centroids")
+    p.add_argument(
+        "--strategy",
+        default="pixels",
+        help="pixels (default; W2, otsil's), pixels-w1 (W1, the paper's), vertices, centroids",
+    )
     p.add_argument("--integrator", default="largesteps", help="largesteps, adam or gd")
     p.add_argument(
         "--lr",
@@ -374,7 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--pixel-res",
         type=_positive_int,
         default=None,
-        help="pixel strategy: render the mesh at this size (default: the edited image's; "
+        help="pixel strategies: render the mesh at this size (default: the edited image's; "
         "coarser renders pool the target, which makes small edits drift)",
     )
     p.add_argument("--save-every", type=_positive_int, default=2, help="a frame every k iterations")

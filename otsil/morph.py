@@ -197,7 +197,8 @@ def morph(
     camera : Camera, optional
         Defaults to :meth:`Camera.default` at ``resolution`` (single view).
     strategy : str or Strategy
-        ``"centroids"`` (default), ``"vertices"``, ``"pixels"``, …
+        ``"centroids"`` (default), ``"vertices"``, ``"pixels"`` (W2 with face
+        sums, otsil's), ``"pixels-w1"`` (W1 with face means, the paper's), …
     integrator : str
         ``"largesteps"`` (default), ``"adam"``, ``"gd"``.
     iterations : int

@@ -11,7 +11,7 @@ import pytest
 from otsil import cli
 from otsil.edit import rotate_region, warp_points
 from otsil.io import load_mesh, read_mask, write_mask
-from otsil.strategies import Pixels
+from otsil.strategies import Pixels, PixelsW1, PixelsW2
 
 
 def run(capsys, *argv):
@@ -175,19 +175,27 @@ def test_animate_interrupted_keeps_the_frames_so_far(tmp_path, capsys, monkeypat
     assert json.loads((out / "history.json").read_text())["iterations"] == 3
 
 
-@pytest.mark.parametrize(("argv", "expected"), [([], None), (["--pixel-res", "24"], 24)])
+@pytest.mark.parametrize(
+    ("argv", "expected", "cls"),
+    [
+        ([], None, Pixels),
+        (["--pixel-res", "24"], 24, Pixels),
+        (["--strategy", "pixels-w1", "--pixel-res", "24"], 24, PixelsW1),
+        (["--strategy", "pixels-w2"], None, PixelsW2),
+    ],
+)
 def test_animate_renders_the_pixel_strategy_at_the_edit_size_unless_told(
-    tmp_path, capsys, monkeypatch, argv, expected
+    tmp_path, capsys, monkeypatch, argv, expected, cls
 ):
     _, edited = render_and_edit(tmp_path, capsys, res=48)
     seen = []
     original = Pixels.velocity
 
     def spy(self, *args, **kwargs):
-        seen.append(self.resolution)
+        seen.append((type(self), self.resolution))
         return original(self, *args, **kwargs)
 
     monkeypatch.setattr(Pixels, "velocity", spy)
     code, _, _ = run(capsys, "animate", "sphere", str(edited), "--out", str(tmp_path / "a"),
                      "--iters", "1", "--frame-res", "16", "--quiet", *argv)  # fmt: skip
-    assert code == 0 and seen == [expected]
+    assert code == 0 and seen == [(cls, expected)]
