@@ -24,11 +24,16 @@
 # |---|---|---|---|
 # | `otsil.Vertices()` | projected vertices | 2 | each to its vertex (Eq. 11–12) |
 # | `otsil.Centroids()` | projected face centroids | 2 | to the face's corners (Eq. 13–14) |
-# | `otsil.Pixels()` | source pixel centres | 1 | faces in the visual cone (Eq. 9–10) |
+# | `otsil.PixelsW1()` | source pixel centres | 1 | faces in the visual cone (Eq. 9–10) |
 #
 # All three give their samples uniform mass. A pixel's "visual cone" is every
 # face whose projection contains its centre, front and back; those faces pass
-# what they receive on to their corners.
+# what they receive on to their corners. `PixelsW1` is the paper's pixel
+# strategy (W1, each face the mean of its pixels) and the one this notebook
+# studies. otsil's *default* pixel strategy, `otsil.Pixels()` (`"pixels"`), is
+# not the paper's: it transports the same pixels with W2 (p = 2) and each face
+# sums its pixels, because on Armadillo → Suzanne the W1 version plateaus at
+# IoU ≈ 0.81 where this one reaches 0.98 (its docstring has the figures).
 #
 # A strategy returns `Samples(positions, masses, p, lift)`, where `lift` is a
 # sparse matrix (or linear operator) 𝔏 of shape (3V, 2N) from stacked
@@ -51,7 +56,7 @@ target = otsil.rasterize(otsil.normalize(otsil.data.load("blob")), camera).mask
 strategies = {
     "vertices": otsil.Vertices(),
     "centroids": otsil.Centroids(),
-    "pixels": otsil.Pixels(resolution=None),  # None: render at the camera's 128²
+    "pixels": otsil.PixelsW1(resolution=None),  # the paper's W1; None: render at 128²
 }
 samples = {name: s.sample(mesh, camera) for name, s in strategies.items()}
 for name, s in samples.items():
@@ -200,9 +205,11 @@ plt.show()
 
 # ## Exercises
 #
-# 1. Run the translation test with `otsil.Pixels(resolution=None, lift=...)`.
+# 1. Run the translation test with `otsil.PixelsW1(resolution=None, lift=...)`.
 #    Its `lift` is a `LinearOperator`: why can it not be a plain sparse matrix
-#    cheaply (hint: face averages, then vertex averages)?
+#    cheaply (hint: face averages, then vertex averages)? Then run it with
+#    otsil's default `otsil.Pixels(resolution=None)`, whose faces *sum* their
+#    pixels: why is a one-pixel translation no longer a one-pixel motion?
 # 2. Use `otsil.Centroids(weights="area")`. Where do the sample masses change
 #    most, and how does the velocity field change?
 # 3. Render the source at 64² instead (`camera.with_resolution(64)`) and

@@ -45,6 +45,11 @@ import otsil.report
 # (`Pixels(resolution=None)`; its default renders at 256² whatever the
 # camera), the default Large Steps integrator, 30 iterations, a snapshot every
 # 5 iterations. `morph` normalises both meshes into a common frame.
+#
+# `otsil.Pixels` is otsil's pixel strategy, not quite the paper's: it
+# transports the pixels with W2 and each face sums its pixels' velocities.
+# The paper's version (W1, face means; notebook 3) is `otsil.PixelsW1`, which
+# on larger metamorphoses stalls near IoU 0.8 (exercise 2).
 
 # %%
 result = otsil.morph(
@@ -96,7 +101,8 @@ plt.show()
 # %% [markdown]
 # The limbs retract, the torso swells into the blob's bean shape, and IoU
 # climbs fastest in the first iterations, while the mass outside the target
-# is large. Each iteration's time is dominated by the transport stage.
+# is large. Each iteration's time goes mostly to the transport stage and to
+# rendering the source (`sample`).
 
 # %% [markdown]
 # ## When the silhouettes do not overlap
@@ -202,7 +208,8 @@ plt.show()
 # 1. Move the target ball so that it overlaps the source by a few pixels. How
 #    many iterations does the diffrast baseline need now, compared with
 #    transport?
-# 2. Rerun the puppet with `strategy="centroids"` and with `"vertices"` (same
+# 2. Rerun the puppet with `strategy="centroids"`, with `"vertices"` and with
+#    the paper's pixel strategy, `otsil.PixelsW1(resolution=None)` (same
 #    iterations). Which reaches the highest IoU, and which is fastest per
 #    iteration? Look at `record.seconds`.
 # 3. Pass `target_iou=0.9` to `morph`. Which field of the result tells you why
