@@ -390,7 +390,7 @@ class Pixels(Strategy):
     means, which is :class:`PixelsW1` (``"pixels-w1"``). On Armadillo →
     Suzanne at 1024² with Large Steps, this default reaches IoU 0.829 / 0.846 /
     0.905 / 0.947 / 0.977 at iterations 10 / 25 / 50 / 100 / 200 (0.8 first at
-    iteration 3, 0.95 at 101; 0.29 s per iteration), meeting issue 6's
+    iteration 3, 0.95 at 101; 0.29 CPU s per iteration), meeting issue 6's
     acceptance (0.8 within 50, 0.95 by 200), where the paper's W1 version
     plateaus: 0.805 / 0.771 / 0.782 / 0.810 / 0.806 (``docs/results.md``,
     metamorphosis). W2 gives a unique plan and barycentric velocities that
