@@ -25,7 +25,8 @@ import otsil  # noqa: E402
 from otsil.morph import STAGES  # noqa: E402
 from otsil.raster import mask_topology, rasterize_mask  # noqa: E402
 
-TARGETS = {"vertices": 0.5, "centroids": 0.5, "pixels": 1.0, "diffrast": None}
+#: "pixels" is otsil's W2 pixel strategy; "pixels-w1", the paper's W1, has no target of its own
+TARGETS = {"vertices": 0.5, "centroids": 0.5, "pixels": 1.0, "pixels-w1": None, "diffrast": None}
 
 
 def main():

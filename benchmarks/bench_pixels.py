@@ -35,20 +35,25 @@ import otsil  # noqa: E402
 from otsil.morph import STAGES  # noqa: E402
 from otsil.strategies import Pixels  # noqa: E402
 
-#: name → Pixels options, spelled out in full; the first row is the paper's method (the default)
+#: name → Pixels options, spelled out in full; the first row is the paper's method (pixels-w1)
 VARIANTS = {
-    "paper (default)": {"p": 1, "average": "all"},
+    "paper (pixels-w1)": {"p": 1, "average": "all"},
     "moving": {"p": 1, "average": "moving"},
     "sum": {"p": 1, "average": "sum"},
     "relay": {"p": 1, "average": "all", "plan": "relay"},
     "relay+moving": {"p": 1, "average": "moving", "plan": "relay"},
     "render128": {"p": 1, "average": "all", "resolution": 128},
     "p2": {"p": 2, "average": "all"},
-    "p2+sum (pixels-w2)": {"p": 2, "average": "sum"},
+    "p2+sum (default)": {"p": 2, "average": "sum"},
     "p2+sum+render128": {"p": 2, "average": "sum", "resolution": 128},
 }
 #: cache rows written under earlier names
-ALIASES = {"paper": "paper (default)", "p2+sum": "p2+sum (pixels-w2)"}
+ALIASES = {
+    "paper": "paper (pixels-w1)",
+    "paper (default)": "paper (pixels-w1)",
+    "p2+sum": "p2+sum (default)",
+    "p2+sum (pixels-w2)": "p2+sum (default)",
+}
 CHECKPOINTS = (10, 25, 50, 100, 200)
 
 
@@ -89,8 +94,8 @@ def table(rows: list[dict]) -> str:
         "",
         "Both normalised, front view, Large Steps defaults (λ = 19, lr = 0.3). Variants are "
         "`otsil.strategies.Pixels` options; *paper* is Eq. 10 with the W1 solver's own plan "
-        "(the overlap's shared mass kept in place) with face means, the default `Pixels()`; "
-        "*p2+sum* is `PixelsW2` (`pixels-w2`). Acceptance: IoU ≥ 0.8 by 50 and "
+        "(the overlap's shared mass kept in place) with face means, `PixelsW1` (`pixels-w1`); "
+        "*p2+sum* is the default `Pixels()` (`pixels`). Acceptance: IoU ≥ 0.8 by 50 and "
         "≥ 0.95 by 200. Seconds per iteration: wall (CPU) over the whole run, shared machine; "
         "*sample / transport / lift* are medians of wall time.",
         "",
