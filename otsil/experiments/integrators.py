@@ -2,8 +2,9 @@
 
 Three strategies (``pixels-w1``, the paper's W1 pixel strategy; vertices;
 centroids) × two integrators: Large Steps (the library defaults, λ = 19,
-lr 0.3) and Adam without filtering (lr 1e-2, the library default). Each run is measured by IoU per iteration,
-the structural measures of its final mesh (:func:`otsil.quality.mesh_quality`:
+lr 0.3) and Adam without filtering (lr 1e-2, the library default). Each run
+is measured by IoU per iteration, the structural measures of its final mesh
+(:func:`otsil.quality.mesh_quality`:
 collapsed faces, edge-length ratios, self-intersecting face pairs, volume
 ratio) and the jaggedness of its final silhouette
 (:func:`otsil.quality.silhouette_jaggedness`, σ = 2 px at the evaluation
