@@ -91,7 +91,7 @@ plt.show()
 result = otsil.morph(
     puppet,
     edited,
-    strategy=otsil.Pixels(resolution=None),
+    strategy=otsil.PixelsW1(resolution=None),  # the paper's W1 (otsil.Pixels is W2)
     iterations=30,
     save=3,
 )
@@ -149,6 +149,6 @@ plt.close(fig)
 # 2. Give `morph` a side camera, `camera=otsil.Camera.default(128, view="right")`,
 #    and a target rendered from that camera: does the result of the front
 #    edit survive a second, separate morph from the side?
-# 3. Replace `otsil.Pixels(resolution=None)` by `otsil.Centroids()`. W2 moves
+# 3. Replace `otsil.PixelsW1(resolution=None)` by `otsil.Centroids()`. W2 moves
 #    all the mass: what happens to the parts of the puppet that the edit did
 #    not touch?

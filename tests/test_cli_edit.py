@@ -178,9 +178,9 @@ def test_animate_interrupted_keeps_the_frames_so_far(tmp_path, capsys, monkeypat
 @pytest.mark.parametrize(
     ("argv", "expected", "cls"),
     [
-        ([], None, Pixels),
-        (["--pixel-res", "24"], 24, Pixels),
-        (["--strategy", "pixels-w1", "--pixel-res", "24"], 24, PixelsW1),
+        ([], None, PixelsW1),  # the paper's W1 by default: edits stay local
+        (["--pixel-res", "24"], 24, PixelsW1),
+        (["--strategy", "pixels", "--pixel-res", "24"], 24, Pixels),
         (["--strategy", "pixels-w2"], None, PixelsW2),
     ],
 )

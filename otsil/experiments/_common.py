@@ -121,7 +121,8 @@ def run_morph(
     source, target
         As for :func:`otsil.morph` (meshes, registry names, masks, ...).
     strategy : str
-        ``"pixels"``, ``"vertices"``, ``"centroids"`` or ``"diffrast"``.
+        ``"pixels"`` (W2), ``"pixels-w1"`` (the paper's W1), ``"vertices"``, ``"centroids"``
+        or ``"diffrast"``.
     label : str, optional
         Defaults to the strategy name.
     iterations, resolution, integrator, save, strategy_options, integrator_options
