@@ -271,12 +271,10 @@ class Vertices(Strategy):
     lift : {"pinv", "transpose"}
         Backprojection of each vertex's image motion (see :class:`Centroids`).
     source_cell : float
-        At the final blur the auto solver keeps the samples on square cells of
-        this many pixels, each sample moving with its cell
-        (:func:`otsil.multiscale.solve_multiscale`); 0 solves on the samples
-        themselves. Default 2: on Armadillo → Suzanne at 1024² (centroids, 100
-        iterations) the same IoU to 1e-4 at every iteration checked, the same
-        mesh quality, and the transport in 0.28 s instead of 0.51 s.
+        Cell size of the auto solver's binning of the samples, as for
+        :class:`Centroids` (default 2 px; 0: solve on the samples). Measured on
+        the vertices of Armadillo against Suzanne at 1024²: transport 0.26 s
+        instead of 0.31 s, cost within 0.2% and smoothed-gradient cosine 0.9999.
     """
 
     name: ClassVar[str] = "vertices"
