@@ -20,7 +20,9 @@ __all__ = [
     "View",
     "COMBINE_RULES",
     "RIM_WIDTH",
+    "GROOVE_FILL",
     "rim_distance",
+    "groove_fill",
     "vertex_normals",
     "combine_velocities",
     "view_weights",
@@ -31,9 +33,18 @@ __all__ = [
 
 COMBINE_RULES = ("rim", "facing", "mean")
 
-#: Width σ of the ``"rim"`` rule's band around each view's silhouette boundary,
-#: as a fraction of the image's larger side (3 pixels at 256², 6 at 512²).
-RIM_WIDTH = 3.0 / 256
+#: Width σ in pixels of the ``"rim"`` rule's band around each view's silhouette
+#: boundary, at every image size (a band narrower than a pixel would drop
+#: vertices for the outline's pixel quantisation). Measured on Spot from 8 views
+#: at 512² (40 more iterations at 2,562 vertices from the same two-stage
+#: shape-from-silhouettes start): σ = 6, 3, 1.5 px give held-out IoU 0.914,
+#: 0.920, 0.926 and Chamfer distance 0.026, 0.024, 0.023; 0.75 px is no better
+#: than 1.5 (Chamfer 0.0204 against 0.0202 in the three-stage schedule).
+RIM_WIDTH = 1.5
+
+#: Gain β of the ``"rim"`` rule's groove filling (:func:`groove_fill`): 1 moves a
+#: free vertex in a groove to the height of its neighbours' mean in one unit step.
+GROOVE_FILL = 1.0
 
 #: Weight every view keeps under the ``"facing"`` rule at a vertex that faces it
 #: squarely, so a vertex seen by no view's rim still moves.
@@ -57,6 +68,31 @@ def vertex_normals(mesh: Mesh) -> np.ndarray:
         np.add.at(n, mesh.faces[:, k], fn)
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+def groove_fill(mesh: Mesh) -> np.ndarray:
+    """Outward-only umbrella velocity (V, 3): ``max(0, n · (x̄ − x)) n``.
+
+    x̄ is the mean of the vertex's edge neighbours and n its unit normal
+    (:func:`vertex_normals`). The velocity is nonzero only where the
+    neighbours' mean lies outside the surface, i.e. in a groove or a dent;
+    convex regions get nothing, so unlike Laplacian smoothing it does not
+    shrink the shape.
+    """
+    import scipy.sparse as sp
+
+    f = mesh.faces
+    i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
+    j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
+    adj = sp.coo_matrix((np.ones(len(i)), (i, j)), shape=(mesh.n_vertices,) * 2).tocsr()
+    adj.data[:] = 1.0  # an edge shared by two faces counts once
+    degree = np.asarray(adj.sum(axis=1)).ravel()
+    mean = np.divide(
+        adj @ mesh.vertices, degree[:, None], out=mesh.vertices.copy(), where=degree[:, None] > 0
+    )
+    n = vertex_normals(mesh)
+    height = np.einsum("ij,ij->i", mean - mesh.vertices, n)
+    return np.maximum(height, 0.0)[:, None] * n
 
 
 def rim_distance(mesh: Mesh, camera: Camera) -> np.ndarray:
@@ -97,7 +133,7 @@ def view_weights(
     ``"mean"``: every view weighs 1.
 
     ``"rim"``: ``exp(−(d/σ)²)`` with d the :func:`rim_distance` of the vertex
-    in that view and ``σ = rim_width · max(W, H)`` pixels: about 1 on the
+    in that view and ``σ = rim_width`` pixels: about 1 on the
     boundary of the view's current silhouette, where moving the vertex moves
     that silhouette, and 0 in its interior or far outside it, where it does
     not (first order).
@@ -117,8 +153,7 @@ def view_weights(
             raise ValueError(f"rim_width must be positive, got {rim_width}")
         w = np.empty((k, mesh.n_vertices))
         for i, cam in enumerate(cameras):
-            sigma = rim_width * max(cam.width, cam.height)
-            w[i] = np.exp(-((rim_distance(mesh, cam) / sigma) ** 2))
+            w[i] = np.exp(-((rim_distance(mesh, cam) / rim_width) ** 2))
         return w
     n = vertex_normals(mesh)
     w = np.empty((k, mesh.n_vertices))
@@ -134,7 +169,11 @@ def view_weights(
 
 
 def combine_velocities(
-    mesh: Mesh, cameras: Sequence[Camera], velocities: Sequence[np.ndarray], rule: str = "rim"
+    mesh: Mesh,
+    cameras: Sequence[Camera],
+    velocities: Sequence[np.ndarray],
+    rule: str = "rim",
+    fill: float = GROOVE_FILL,
 ) -> np.ndarray:
     """Combine the views' per-vertex velocities (K of shape (V, 3)) into one (V, 3).
 
@@ -144,19 +183,29 @@ def combine_velocities(
     - ``"facing"``: the average weighted by :func:`view_weights` (``"facing"``),
       ``Σₖ wₖ vₖ / Σₖ wₖ``.
     - ``"rim"`` (default): only the normal component of each view's velocity,
-      weighted by the view's rim weight wₖ (:func:`view_weights`, ``"rim"``):
-      ``n · Σₖ wₖ (vₖ·n) / max(1, Σₖ wₖ)`` with n the unit vertex normal.
+      weighted by the view's rim weight wₖ (:func:`view_weights`, ``"rim"``),
+      plus groove filling where no view's rim holds the vertex:
+      ``n · Σₖ wₖ (vₖ·n) / max(1, Σₖ wₖ) + fill · (1 − min(1, Σₖ wₖ)) · g``
+      with n the unit vertex normal and g the :func:`groove_fill` velocity.
       A view speaks for a vertex only where the vertex lies on that view's
       silhouette boundary; there the lifted velocity (perpendicular to the
       ray) is along the normal, and its tangential remainder, which only
       slides vertices and folds the surface when views disagree, is dropped.
-      A vertex on no view's rim gets no velocity of its own and follows its
+      A vertex on no view's rim gets no silhouette velocity and follows its
       neighbours through the integrator's smoothing (Large Steps), instead of
       taking the interior mass redistribution of every view (what ``"mean"``
-      does). Measured on Spot from 8 views at 256² (centroids with area
-      masses, 30 + 60 coarse-to-fine Large Steps iterations): held-out IoU
-      0.91, against 0.76 for the ``"facing"`` rule and 0.71 for the plain
-      mean of the normal components (unweighted).
+      does). Large Steps only filters velocities, it has no restoring force:
+      a vertex pushed in while it was on some rim and left off every rim
+      afterwards stays where it is, and those grooves are invisible to every
+      view. ``groove_fill`` lifts them back to their neighbours (outward only,
+      so the free surface is not shrunk); ``fill = 0`` turns it off.
+      Measured on Spot from 8 views at 512² (the shape-from-silhouettes
+      experiment's schedule, σ = 1.5 px): held-out IoU 0.936 → 0.945 and
+      Chamfer distance 0.0224 → 0.0202 with ``fill = 1``; without filling 53%
+      of the recovered surface lay inside the true one. The earlier choice of
+      the rim weight itself (Spot, 8 views at 256², 30 + 60 coarse-to-fine
+      iterations): held-out IoU 0.91 against 0.76 for the ``"facing"`` rule
+      and 0.71 for the plain mean of the normal components (unweighted).
     """
     if len(velocities) == 1:
         return velocities[0]
@@ -165,8 +214,11 @@ def combine_velocities(
     if rule != "rim":
         return np.einsum("kv,kvj->vj", w, v) / w.sum(axis=0)[:, None]
     n = vertex_normals(mesh)
-    normal = np.einsum("kv,kvj,vj->v", w, v, n) / np.maximum(w.sum(axis=0), 1.0)
-    return normal[:, None] * n
+    total = w.sum(axis=0)
+    combined = (np.einsum("kv,kvj,vj->v", w, v, n) / np.maximum(total, 1.0))[:, None] * n
+    if fill:
+        combined += fill * (1.0 - np.minimum(total, 1.0))[:, None] * groove_fill(mesh)
+    return combined
 
 
 def ring_cameras(

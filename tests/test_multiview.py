@@ -12,7 +12,9 @@ from otsil.metrics import iou
 from otsil.morph import morph
 from otsil.multiview import (
     RIM_FLOOR,
+    RIM_WIDTH,
     combine_velocities,
+    groove_fill,
     rim_distance,
     ring_cameras,
     sphere_cameras,
@@ -95,17 +97,57 @@ def test_rim_rule_keeps_the_normal_part_of_the_views_that_see_the_vertex_on_thei
     np.testing.assert_allclose(np.cross(v, n), 0.0, atol=1e-12)  # along the normal only
     w = view_weights(m, cams, "rim")
     expected = sum(wk * np.einsum("ij,ij->i", vk, n) for wk, vk in zip(w, vs, strict=True))
-    np.testing.assert_allclose(np.einsum("ij,ij->i", v, n), expected / np.maximum(w.sum(0), 1))
+    # a convex sphere has no groove to fill: the silhouette part alone
+    np.testing.assert_allclose(
+        np.einsum("ij,ij->i", v, n), expected / np.maximum(w.sum(0), 1), rtol=1e-12, atol=1e-15
+    )
     # both cameras look along x: vertices near the poles ±x sit inside both outlines
     poles = np.abs(m.vertices[:, 0]) > 0.95
     assert poles.any() and np.all(w[:, poles] < 1e-3)
     assert np.all(np.linalg.norm(v[poles], axis=1) < 1e-2 * np.linalg.norm(vs[0][poles], axis=1))
-    # each view's contour generator (n ⟂ ray: x = ±1/D on a unit sphere) has full weight
+    # each view's contour generator (n ⟂ ray: x = ±1/D on a unit sphere) projects within
+    # a pixel of the outline: weight at least exp(−(1 / RIM_WIDTH)²) there
     for k, cam in enumerate(cams):
         ray = m.vertices - cam.eye
         on = np.abs(np.einsum("ij,ij->i", n, ray)) < 0.02 * np.linalg.norm(ray, axis=1)
-        assert on.any() and np.all(w[k, on] > 0.9)
+        assert on.any() and np.all(w[k, on] > np.exp(-((1 / RIM_WIDTH) ** 2)))
         assert np.all(w[1 - k, on] < 1e-3)  # and is deep inside the other view's outline
+
+
+def _dented_sphere(depth: float = 0.1) -> tuple[Mesh, int]:
+    m = shapes.sphere(3)
+    top = int(np.argmax(m.vertices[:, 1]))  # the +y pole
+    v = m.vertices.copy()
+    v[top] *= 1 - depth
+    return Mesh(v, m.faces), top
+
+
+def test_groove_fill_lifts_a_dent_to_its_neighbours_and_leaves_convex_parts_alone():
+    m, top = _dented_sphere()
+    g = groove_fill(m)
+    # independent: the pole's neighbours are the vertices sharing a face with it
+    ring = np.unique(m.faces[np.any(m.faces == top, axis=1)])
+    ring = ring[ring != top]
+    normal = vertex_normals(m)[top]
+    height = (m.vertices[ring].mean(axis=0) - m.vertices[top]) @ normal
+    assert height > 0.05  # the dent is there: its neighbours' mean is above it
+    np.testing.assert_allclose(g[top], height * normal, rtol=1e-12)
+    others = np.ones(m.n_vertices, dtype=bool)
+    others[top] = False
+    np.testing.assert_array_equal(g[others], 0.0)  # a sphere elsewhere: nothing to fill
+    np.testing.assert_array_equal(groove_fill(shapes.sphere(3)), 0.0)
+
+
+def test_rim_rule_fills_a_groove_that_no_view_sees_on_its_outline():
+    m, top = _dented_sphere()
+    cams = ring_cameras(2, resolution=192)  # front and back: the +y pole is inside both outlines
+    w = view_weights(m, cams, "rim")
+    assert np.all(w[:, top] < 1e-6)
+    vs = [np.zeros((m.n_vertices, 3)) for _ in cams]
+    v = combine_velocities(m, cams, vs, "rim")
+    np.testing.assert_allclose(v[top], (1 - w[:, top].sum()) * groove_fill(m)[top], rtol=1e-12)
+    assert v[top] @ vertex_normals(m)[top] > 0.05  # outward, back towards the sphere
+    np.testing.assert_array_equal(combine_velocities(m, cams, vs, "rim", fill=0.0), 0.0)
 
 
 def test_a_list_with_one_view_gives_the_single_view_history():

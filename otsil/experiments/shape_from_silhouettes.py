@@ -5,7 +5,8 @@ Start from a sphere, morph it with K views on a Fibonacci sphere of cameras
 (a ring of cameras at 30° elevation, none of them a training view) by IoU,
 and against the true mesh by the symmetric Chamfer distance. The classical
 anchor is the visual hull of the same K views carved on a voxel grid and
-meshed by marching cubes. Both combination rules (``rim``, ``mean``) are run.
+meshed by marching cubes. The ``rim`` rule runs at every K, the plain ``mean`` at
+the K its configuration lists.
 """
 
 from __future__ import annotations
@@ -28,16 +29,21 @@ from otsil.visual_hull import chamfer_distance, visual_hull
 #: ``stages`` per model: coarse to fine, (icosphere subdivisions, iterations, Large Steps
 #: lr, image downsampling factor) each; a stage starts from the previous one's mesh
 #: subdivided to that level and estimates velocities on the views' masks downsampled by
-#: that factor (evaluation is always at full resolution). The puppet is trimmed to fit
-#: the 15-minute budget: fewer iterations, and its fine stage on 256² masks.
+#: that factor (evaluation is always at full resolution). ``stages_by_k`` overrides them
+#: for some K, ``rules`` lists the K each combination rule runs at. Spot ends on
+#: 10,242 vertices at 512²; K = 16 (twice K = 8's cost per iteration) and the plain
+#: mean (run where the report compares it) are trimmed to fit the 15-minute budget,
+#: and so is the puppet (its last stage on 256² masks).
 FULL = dict(models=("spot", "puppet"), ks=(1, 2, 4, 8, 16), resolution=512,
-            stages={"spot": ((3, 30, 0.3, 2), (4, 40, 0.1, 1)),
+            stages={"spot": ((3, 30, 0.3, 2), (4, 40, 0.1, 1), (5, 30, 0.03, 1)),
                     "puppet": ((3, 20, 0.3, 2), (4, 20, 0.1, 2))},
-            rules=("rim", "mean"), hull_resolution=192,
+            stages_by_k={"spot": {16: ((3, 20, 0.3, 2), (4, 30, 0.1, 1), (5, 20, 0.03, 1))}},
+            rules={"rim": (1, 2, 4, 8, 16), "mean": (2, 8)}, hull_resolution=192,
             strategy_options={"weights": "area"})  # fmt: skip
 QUICK = dict(models=("puppet",), ks=(1, 4), resolution=128,
-             stages={"puppet": ((2, 15, 0.3, 1), (3, 10, 0.1, 1))}, rules=("rim",),
-             hull_resolution=64, strategy_options={"weights": "area"})  # fmt: skip
+             stages={"puppet": ((2, 15, 0.3, 1), (3, 10, 0.1, 1))}, stages_by_k={},
+             rules={"rim": (1, 4)}, hull_resolution=64,
+             strategy_options={"weights": "area"})  # fmt: skip
 
 
 def held_out_cameras(resolution: int):
@@ -97,10 +103,11 @@ def run(out, quick: bool = False) -> dict:
                              time.perf_counter() - t, cpu=time.process_time() - c))  # fmt: skip
             meshes[(model, k, "visual hull")] = hull
             _report(rows[-1])
-            for rule in cfg["rules"]:
+            stages = cfg["stages_by_k"].get(model, {}).get(k, cfg["stages"][model])
+            for rule in [r for r, ks in cfg["rules"].items() if k in ks]:
                 t = time.perf_counter()
                 c = time.process_time()
-                r = recover(views, cfg["stages"][model], rule, cfg["strategy_options"])
+                r = recover(views, stages, rule, cfg["strategy_options"])
                 label = f"otsil ({rule})"
                 rows.append(_row(model, k, label, r.mesh, truth, test_cams,
                                  time.perf_counter() - t, train_iou=r.iou[-1],
@@ -169,15 +176,15 @@ def _plot(rows, path):
 
 
 def _figure(meshes, cfg, path):
-    """Truth, visual hull and otsil's recovery at the largest K, from a held-out view."""
+    """Truth, visual hull and otsil's recoveries at K = 8 (else the largest K), held-out view."""
     from matplotlib.figure import Figure  # no pyplot: leave the caller's backend alone
 
     from otsil.render import shade
 
-    k = max(cfg["ks"])
+    k = 8 if 8 in cfg["ks"] else max(cfg["ks"])
     cam = held_out_cameras(256)[1]
     models = cfg["models"]
-    methods = ["visual hull"] + [f"otsil ({r})" for r in cfg["rules"]]
+    methods = ["visual hull"] + [f"otsil ({r})" for r, ks in cfg["rules"].items() if k in ks]
     fig = Figure(figsize=(2.6 * (1 + len(methods)), 2.8 * len(models)))
     axes = fig.subplots(len(models), 1 + len(methods), squeeze=False)
     for row, model in enumerate(models):
