@@ -40,7 +40,15 @@ from otsil.mesh import (
 )
 from otsil.metrics import iou
 from otsil.morph import IterationRecord, MorphResult, morph
-from otsil.raster import Fragments, Raster, rasterize, rasterize_screen
+from otsil.raster import (
+    Fragments,
+    MaskTopology,
+    Raster,
+    mask_topology,
+    rasterize,
+    rasterize_mask,
+    rasterize_screen,
+)
 from otsil.strategies import (
     STRATEGIES,
     Centroids,
@@ -121,7 +129,10 @@ __all__ = [
     "opposite_vertices",
     "plan_gradient",
     "rasterize",
+    "rasterize_mask",
     "rasterize_screen",
+    "mask_topology",
+    "MaskTopology",
     "read_mask",
     "save_mesh",
     "shapes",

@@ -48,11 +48,11 @@ def _load_source(spec: str, normalize: bool):
 def cmd_render(args: argparse.Namespace) -> int:
     from otsil.camera import Camera
     from otsil.io import write_mask
-    from otsil.raster import rasterize
+    from otsil.raster import rasterize_mask
 
     mesh = _load_source(args.mesh, not args.no_normalize)
     camera = Camera.default(args.res, view=args.view)
-    mask = rasterize(mesh, camera).mask
+    mask = rasterize_mask(mesh, camera)
     write_mask(args.out, mask, overwrite=args.force)
     print(f"wrote {args.out} ({args.res}x{args.res}, {int(mask.sum())} foreground pixels)")
     return 0
