@@ -30,14 +30,12 @@ from otsil.visual_hull import chamfer_distance, visual_hull
 #: lr, image downsampling factor) each; a stage starts from the previous one's mesh
 #: subdivided to that level and estimates velocities on the views' masks downsampled by
 #: that factor (evaluation is always at full resolution). ``stages_by_k`` overrides them
-#: for some K, ``rules`` lists the K each combination rule runs at. Spot ends on
-#: 10,242 vertices at 512²; K = 16 (twice K = 8's cost per iteration) and the plain
-#: mean (run where the report compares it) are trimmed to fit the 15-minute budget,
-#: and so is the puppet (its last stage on 256² masks).
+#: for some K, ``rules`` lists the K each combination rule runs at: the plain mean only
+#: where the report compares it, to stay inside the 15-minute budget. Both models end on
+#: 10,242 vertices at 512².
+_STAGES = ((3, 30, 0.3, 2), (4, 40, 0.1, 1), (5, 30, 0.03, 1))
 FULL = dict(models=("spot", "puppet"), ks=(1, 2, 4, 8, 16), resolution=512,
-            stages={"spot": ((3, 30, 0.3, 2), (4, 40, 0.1, 1), (5, 30, 0.03, 1)),
-                    "puppet": ((3, 20, 0.3, 2), (4, 20, 0.1, 2))},
-            stages_by_k={"spot": {16: ((3, 20, 0.3, 2), (4, 30, 0.1, 1), (5, 20, 0.03, 1))}},
+            stages={"spot": _STAGES, "puppet": _STAGES}, stages_by_k={},
             rules={"rim": (1, 2, 4, 8, 16), "mean": (2, 8)}, hull_resolution=192,
             strategy_options={"weights": "area"})  # fmt: skip
 QUICK = dict(models=("puppet",), ks=(1, 4), resolution=128,
