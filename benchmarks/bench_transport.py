@@ -260,8 +260,8 @@ def main():
         "(`bench_geomloss`). `auto_relative_blur` = `auto` with "
         "`relative_blur=0.05` (the blur stops at 5% of the current W2). `auto_source_cell` = "
         "`auto` with `source_cell=2` (the "
-        "dense source kept on 2 px cells at the final blur, each pixel taking its cell's "
-        "barycentre).",
+        "dense source kept on 2 px cells at the final blur, each pixel moving with its "
+        "cell; the default of the Vertices and Centroids strategies in the loop).",
         "",
         "| problem | N | M | solver | seconds (wall) | CPU s | peak MiB | cost rel. err | grad cos "
         "| ref | ref seconds |",
