@@ -180,6 +180,7 @@ def morph(
     transport_options: dict | None = None,
     progress: bool = False,
     combine: str = "rim",
+    combine_options: dict | None = None,
 ) -> MorphResult:
     """Deform ``source`` until its silhouette matches ``target``.
 
@@ -223,6 +224,11 @@ def morph(
     combine : {"rim", "facing", "mean"}
         How several views' velocities are combined (ignored for one view); see
         :func:`otsil.multiview.combine_velocities`.
+    combine_options : dict, optional
+        Keyword options of the combination rule, passed on to
+        :func:`otsil.multiview.combine_velocities`: ``rim_width`` (the rim
+        band σ in pixels) and ``fill`` (the groove-filling gain). Checked
+        even for one view, where they have no effect.
 
     Returns
     -------
@@ -240,6 +246,7 @@ def morph(
     mesh = normalize_mesh(mesh) if normalize else mesh
     views = prepare_views(target, camera, resolution, normalize)
     cameras = [v.camera for v in views]
+    copts = _combine_options(combine_options)
     strat = make_strategy(strategy, **(strategy_options or {}))
     integ = make_integrator(integrator, mesh.vertices, mesh.faces, **(integrator_options or {}))
     keep, topts = _save_rule(save), transport_options or {}
@@ -257,7 +264,9 @@ def morph(
                 strat.velocity(mesh, v.camera, v.target, solver=solver, warm_start=s, **topts)
                 for v, s in zip(views, states, strict=True)
             ]
-            velocity = combine_velocities(mesh, cameras, [e.velocity for e in ests], combine)
+            velocity = combine_velocities(
+                mesh, cameras, [e.velocity for e in ests], combine, **copts
+            )
             t0 = time.perf_counter()
             x = integ.step(velocity) if np.all(np.isfinite(velocity)) else velocity
             t1 = time.perf_counter()
@@ -303,6 +312,18 @@ def morph(
     return MorphResult(
         mesh, snapshots, history, first.mask, first.camera, stopped, message, tuple(views)
     )
+
+
+def _combine_options(options: dict | None) -> dict:
+    """``combine_options`` checked by name, so a misspelt option is not silently ignored."""
+    allowed = ("rim_width", "fill")
+    options = dict(options or {})
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise TypeError(
+            f"unknown combine_options {unknown}; the combination rules take {list(allowed)}"
+        )
+    return options
 
 
 def _scores(mesh: Mesh, views, topology) -> tuple[float, ...]:

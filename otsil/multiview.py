@@ -174,10 +174,13 @@ def combine_velocities(
     velocities: Sequence[np.ndarray],
     rule: str = "rim",
     fill: float = GROOVE_FILL,
+    rim_width: float = RIM_WIDTH,
 ) -> np.ndarray:
     """Combine the views' per-vertex velocities (K of shape (V, 3)) into one (V, 3).
 
     With one view the velocity is returned unchanged, whatever the rule.
+    ``rim_width`` (σ in pixels) and ``fill`` (the groove-filling gain β) are
+    the ``"rim"`` rule's options; the other rules ignore them.
 
     - ``"mean"``: the plain average ``Σₖ vₖ / K``.
     - ``"facing"``: the average weighted by :func:`view_weights` (``"facing"``),
@@ -209,7 +212,9 @@ def combine_velocities(
     """
     if len(velocities) == 1:
         return velocities[0]
-    w = view_weights(mesh, cameras, rule)
+    if not fill >= 0:
+        raise ValueError(f"fill must be non-negative (0 turns groove filling off), got {fill}")
+    w = view_weights(mesh, cameras, rule, rim_width=rim_width)
     v = np.stack(velocities)
     if rule != "rim":
         return np.einsum("kv,kvj->vj", w, v) / w.sum(axis=0)[:, None]

@@ -171,3 +171,27 @@ def test_two_orthogonal_views_of_a_box_recover_a_box_like_shape():
     assert r.history[-1].view_iou[0] > r.history[0].view_iou[0] + 0.1
     assert r.history[-1].view_iou[1] > r.history[0].view_iou[1] + 0.1
     assert after > before + 0.1, (before, after)
+
+
+def test_combine_options_reach_the_rim_rule():
+    # independent: one plain gradient step (lr 1) moves the mesh by the combined velocity,
+    # which we rebuild from each view's own velocity estimate with the same options
+    from otsil.strategies import Target, make_strategy
+
+    box = Mesh(shapes.box().vertices * [1.4, 0.7, 0.9], shapes.box().faces)
+    cams = ring_cameras(2, resolution=64, start=30.0)
+    views = [(c, rasterize(box, c).mask) for c in cams]
+    m = shapes.sphere(2)
+    strat = make_strategy("centroids")
+    vs = [strat.velocity(m, c, Target.from_mask(mask)).velocity for c, mask in views]
+    options = {"rim_width": 4.0, "fill": 0.0}
+    expected = combine_velocities(m, cams, vs, "rim", **options)
+    default = combine_velocities(m, cams, vs, "rim")
+    assert np.abs(expected - default).max() > 1e-3  # the options matter here
+    kw = dict(iterations=1, normalize=False, integrator="gd", integrator_options={"lr": 1.0})
+    r = morph(m, views, combine_options=options, **kw)
+    np.testing.assert_allclose(r.mesh.vertices - m.vertices, expected, rtol=1e-9, atol=1e-12)
+    with pytest.raises(TypeError, match="rim_widht"):
+        morph(m, views, combine_options={"rim_widht": 4.0}, **kw)
+    with pytest.raises(ValueError, match="fill"):
+        morph(m, views, combine_options={"fill": -1.0}, **kw)
