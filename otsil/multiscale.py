@@ -19,7 +19,10 @@ expansion around the coarse cell (the slope is the coarse plan's gradient)
 followed by one exact symmetric c-transform on the fine kernel.
 
 All kernel products are scipy sparse matrix-vector products (single-threaded,
-no BLAS) on the absorbed kernel ``exp((f_i + g_j − C_ij)/ε)``. The target
+no BLAS) on the absorbed kernel ``exp((f_i + g_j − C_ij)/ε)``; building a
+level's truncated kernel (candidate pairs, costs, c-transform sums, pruning)
+runs in numba-compiled loops (:mod:`otsil._loops`, checked against the numpy
+formulation in the tests). The target
 scaling is over-relaxed (``omega``; measured: 710 → 463 updates over all
 levels on a 100k × 200k problem), the source scaling is exact, so the plan's
 source marginal is exact and its target marginal's L1 error, reported as
@@ -52,6 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from otsil import _loops
 from otsil.transport import TransportResult, check_distribution
 
 __all__ = ["MultiscaleState", "solve_multiscale"]
@@ -270,25 +274,15 @@ class _Support:
     cost: np.ndarray
     shape: tuple[int, int]
 
-    def kernel(self, f: np.ndarray, g: np.ndarray, eps: float) -> sp.csr_matrix:
-        """Absorbed kernel ``exp((f_i + g_j − C_ij)/ε)`` on the pattern."""
+    def kernel(self, f: np.ndarray, g: np.ndarray, eps: float) -> np.ndarray:
+        """Absorbed kernel ``exp((f_i + g_j − C_ij)/ε)`` on the pattern (its data)."""
         s = f[self.rows]
         s += g[self.indices]
         s -= self.cost
         s *= 1.0 / eps
         np.minimum(s, 300.0, out=s)  # guard only: well-scaled potentials keep s ≲ 10
         np.exp(s, out=s)
-        return sp.csr_matrix((s, self.indices, self.indptr), shape=self.shape)
-
-    def select(self, keep: np.ndarray) -> _Support:
-        idx = np.flatnonzero(keep)  # then ``take``: much faster than boolean indexing
-        return _Support(
-            np.searchsorted(idx, self.indptr),
-            self.indices.take(idx),
-            self.rows.take(idx),
-            self.cost.take(idx),
-            self.shape,
-        )
+        return s
 
 
 def _dense_support(x: np.ndarray, y: np.ndarray, p: int) -> _Support:
@@ -306,17 +300,25 @@ def _log_safe(v: np.ndarray) -> np.ndarray:
 
 
 def _slopes(sup: _Support, plan: sp.csr_matrix, x, y, p: int):
-    """Gradient per unit mass of each side's potential under ``plan`` (Taylor slopes)."""
+    """Gradient per unit mass of each side's potential under ``plan`` (Taylor slopes).
+
+    A row or column the plan leaves empty (a massless cell) gets slope 0.
+    """
     pt = plan.T
     rs = plan @ np.ones(sup.shape[1])
     cs = pt @ np.ones(sup.shape[0])
     if p == 2:
-        return 2.0 * (x - (plan @ y) / rs[:, None]), 2.0 * (y - (pt @ x) / cs[:, None])
-    w = np.divide(plan.data, sup.cost, out=np.zeros_like(sup.cost), where=sup.cost > 0)
-    unit = sp.csr_matrix((w, sup.indices, sup.indptr), shape=sup.shape)
-    sx = (x * (unit @ np.ones(sup.shape[1]))[:, None] - unit @ y) / rs[:, None]
-    sy = (y * (unit.T @ np.ones(sup.shape[0]))[:, None] - unit.T @ x) / cs[:, None]
-    return sx, sy
+        sx, sy = 2.0 * (x * rs[:, None] - plan @ y), 2.0 * (y * cs[:, None] - pt @ x)
+    else:
+        w = np.divide(plan.data, sup.cost, out=np.zeros_like(sup.cost), where=sup.cost > 0)
+        unit = sp.csr_matrix((w, sup.indices, sup.indptr), shape=sup.shape)
+        sx = x * (unit @ np.ones(sup.shape[1]))[:, None] - unit @ y
+        sy = y * (unit.T @ np.ones(sup.shape[0]))[:, None] - unit.T @ x
+    return _per_unit(sx, rs), _per_unit(sy, cs)
+
+
+def _per_unit(v: np.ndarray, mass: np.ndarray) -> np.ndarray:
+    return np.divide(v, mass[:, None], out=np.zeros_like(v), where=mass[:, None] > 0)
 
 
 def _converged_coarse(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate):
@@ -326,54 +328,42 @@ def _converged_coarse(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate):
     (then the kernel of ``f``, ``g`` at ``eps_c`` scaled by the masses stands in).
     """
     if plan is None:
-        plan = _weighted(sup, sup.kernel(f, g, eps_c).data, src_c.a, tgt_c.a)
-    keep = _keep(sup, plan, truncate)
-    if not keep.all():
-        sup = sup.select(keep)
-        plan = plan[keep]
+        plan = _weights(sup, f, g, eps_c, src_c.a, tgt_c.a)
+    sup, plan = _prune(sup, plan, truncate)
     P = sp.csr_matrix((plan, sup.indices, sup.indptr), shape=sup.shape)
     return (sup, *_slopes(sup, P, src_c.x, tgt_c.x, p))
 
 
 def _refine(sup, plan, f, g, src_c, tgt_c, src, tgt, p, eps_c, eps, truncate):
-    """Carry the support and potentials one level down (coarse ``*_c`` to fine)."""
+    """Carry the support and potentials one level down (coarse ``*_c`` to fine).
+
+    Each fine source point is tried against its parent's coarse partners, pruned
+    with a margin (the partners' children spread around them); the kept partners
+    are expanded into their children, the fine potentials are the coarse ones'
+    Taylor expansions followed by one exact symmetric c-transform, and the fine
+    pairs are truncated (:func:`otsil._loops.refine_pairs`).
+    """
     sup, sx, sy = _converged_coarse(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate)
-    sptr, tptr = src_c.child_ptr, tgt_c.child_ptr
-    scnt, tcnt = np.diff(sptr), np.diff(tptr)
-    spar = np.repeat(np.arange(len(scnt)), scnt)
-    tpar = np.repeat(np.arange(len(tcnt)), tcnt)
-    fbar = f[spar] + np.einsum("ij,ij->i", sx[spar], src.x - src_c.x[spar])
-    gbar = g[tpar] + np.einsum("ij,ij->i", sy[tpar], tgt.x - tgt_c.x[tpar])
-    # step 1: each fine source point against its parent's coarse partners, pruned with a
-    # margin (the partners' children spread around them); each coarse target keeps its best
-    n, m = len(spar), len(tpar)
-    rlen = np.diff(sup.indptr)[spar]
-    mid = _Support(
-        np.concatenate([[0], np.cumsum(rlen)]),
-        sup.indices[_ragged_arange(sup.indptr[spar], rlen)],
-        np.repeat(np.arange(n), rlen),
-        None,
-        (n, len(tcnt)),
+    fbar = _taylor(f, sx, src_c, src)
+    gbar = _taylor(g, sy, tgt_c, tgt)
+    ptr, idx, rows, cost, rsum, csum = _loops.refine_pairs(
+        sup.indptr,
+        sup.indices,
+        src_c.child_ptr,
+        tgt_c.child_ptr,
+        _sides(src),
+        fbar,
+        _sides(tgt_c),
+        g,
+        _sides(tgt),
+        gbar,
+        float(eps),
+        p,
+        np.exp(-_MID_MARGIN * truncate),
+        np.exp(-truncate),
     )
-    mid.cost = _cost(src.x, tgt_c.x, mid.rows, mid.indices, p)
-    kmid = mid.kernel(fbar, g, eps)
-    mid = mid.select(_keep(mid, _weighted(mid, kmid.data, src.a, tgt_c.a), _MID_MARGIN * truncate))
-    # step 2: expand the kept coarse targets into their children
-    lens = tcnt[mid.indices]
-    cl = np.concatenate([[0], np.cumsum(lens)])
-    indptr = cl[mid.indptr]
-    cols = _ragged_arange(tptr[mid.indices], lens)
-    rows = np.repeat(mid.rows, lens)
-    fine = _Support(indptr, cols, rows, _cost(src.x, tgt.x, rows, cols, p), (n, m))
-    del mid, kmid, cols, rows
-    kern = fine.kernel(fbar, gbar, eps)
-    df = -eps * _log_safe(kern @ tgt.a)
-    dg = -eps * _log_safe(kern.T @ src.a)
-    # keep a pair if its plan weight is within exp(−truncate) of its row's or its column's
-    # largest (the potential updates are per-row/per-column constants, so K decides)
-    keep = _keep(fine, _weighted(fine, kern.data, src.a, tgt.a), truncate)
-    del kern
-    return fine.select(keep), fbar + df, gbar + dg
+    fine = _Support(ptr, idx, rows, cost, (len(fbar), len(gbar)))
+    return fine, fbar - eps * _log_safe(rsum), gbar - eps * _log_safe(csum)
 
 
 def _refine_source(sup, plan, f, g, src_c, tgt_c, src, p, eps_c, eps, truncate):
@@ -386,52 +376,60 @@ def _refine_source(sup, plan, f, g, src_c, tgt_c, src, p, eps_c, eps, truncate):
     sup, sx, _ = _converged_coarse(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate)
     # the children's partners lie within the parent's at the new ε, with a margin for their
     # offsets from the parent (a narrower set than the parent's own at eps_c)
-    near = _weighted(sup, sup.kernel(f, g, eps).data, src_c.a, tgt_c.a)
-    near = _keep(sup, near, _MID_MARGIN * truncate)
-    if not near.all():
-        sup = sup.select(near)
-    scnt = np.diff(src_c.child_ptr)
-    spar = np.repeat(np.arange(len(scnt)), scnt)
-    fbar = f[spar] + np.einsum("ij,ij->i", sx[spar], src.x - src_c.x[spar])
-    n = len(spar)
-    rlen = np.diff(sup.indptr)[spar]
-    rows = np.repeat(np.arange(n), rlen)
-    cols = sup.indices[_ragged_arange(sup.indptr[spar], rlen)]
-    fine = _Support(np.concatenate([[0], np.cumsum(rlen)]), cols, rows, None, (n, sup.shape[1]))
-    fine.cost = _cost(src.x, tgt_c.x, rows, cols, p)
-    kern = fine.kernel(fbar, g, eps)
-    fbar -= eps * _log_safe(kern @ tgt_c.a)
-    keep = _keep(fine, _weighted(fine, kern.data, src.a, tgt_c.a), _MID_MARGIN * truncate)
-    return fine.select(keep), fbar, g
+    sup, _ = _prune(sup, _weights(sup, f, g, eps, src_c.a, tgt_c.a), _MID_MARGIN * truncate)
+    fbar = _taylor(f, sx, src_c, src)
+    ptr, idx, rows, cost, rsum = _loops.refine_source_pairs(
+        sup.indptr,
+        sup.indices,
+        src_c.child_ptr,
+        _sides(src),
+        fbar,
+        _sides(tgt_c),
+        g,
+        float(eps),
+        p,
+        np.exp(-_MID_MARGIN * truncate),
+    )
+    fine = _Support(ptr, idx, rows, cost, (len(fbar), sup.shape[1]))
+    return fine, fbar - eps * _log_safe(rsum), g
 
 
-def _keep(sup: _Support, w: np.ndarray, truncate: float) -> np.ndarray:
-    """Pairs whose plan weight ``w`` is within exp(−truncate) of their row's or column's largest.
+def _taylor(f, slope, coarse: _Level, fine: _Level) -> np.ndarray:
+    """First-order expansion of a coarse potential at each cell's children."""
+    par = np.repeat(np.arange(len(coarse.x)), np.diff(coarse.child_ptr))
+    return f[par] + np.einsum("ij,ij->i", slope[par], fine.x - coarse.x[par])
+
+
+def _sides(level: _Level) -> tuple[np.ndarray, ...]:
+    """A level as the compiled loops take it: x, y, masses, positive masses."""
+    x = level.x
+    return np.ascontiguousarray(x[:, 0]), np.ascontiguousarray(x[:, 1]), level.a, _positive(level.a)
+
+
+def _positive(m: np.ndarray) -> np.ndarray:
+    """Masses for pruning weights: zeros count as tiny positive masses, so that a
+    massless row or column is still pruned by its own kernel rather than kept whole."""
+    return np.where(m > 0, m, 1e-12 * m.max()) if m.min() <= 0 else m
+
+
+def _weights(sup: _Support, f, g, eps: float, a, b) -> np.ndarray:
+    """``a_i K_ij b_j`` on the pattern, positive masses (the plan of the kernel's scalings)."""
+    w = _positive(b)[sup.indices]
+    w *= sup.kernel(f, g, eps)
+    w *= _positive(a)[sup.rows]
+    return w
+
+
+def _prune(sup: _Support, w: np.ndarray, truncate: float) -> tuple[_Support, np.ndarray]:
+    """Pairs whose weight ``w`` is within exp(−truncate) of their row's or column's largest.
 
     Potential updates are per-row or per-column constants, so a kernel scaled by
-    the masses (``a_i K_ij b_j``) decides as well as the plan. Written to hold few
-    pattern-sized temporaries at once (memory peak).
+    the masses (``a_i K_ij b_j``) decides as well as the plan.
     """
-    cut = np.exp(-truncate)
-    rmax = np.maximum.reduceat(w, sup.indptr[:-1])
-    keep = w >= np.repeat(cut * rmax, np.diff(sup.indptr))
-    cmax = np.zeros(sup.shape[1])
-    np.maximum.at(cmax, sup.indices, w)
-    keep |= w >= (cut * cmax)[sup.indices]
-    return keep
-
-
-def _weighted(sup: _Support, kdata: np.ndarray, a, b) -> np.ndarray:
-    """``a_i K_ij b_j`` on the pattern (the plan of the kernel's scalings, for :func:`_keep`).
-
-    Zero masses count as tiny positive ones, so that a massless row or column is
-    still pruned by its own kernel rather than kept whole.
-    """
-    a, b = (np.where(m > 0, m, 1e-12 * m.max()) if m.min() <= 0 else m for m in (a, b))
-    w = b[sup.indices]
-    w *= kdata
-    w *= a[sup.rows]
-    return w
+    ptr, idx, rows, cost, w = _loops.prune(
+        sup.indptr, sup.indices, sup.cost, w, sup.shape[1], np.exp(-truncate)
+    )
+    return _Support(ptr, idx, rows, cost, sup.shape), w
 
 
 def _schedule(diameter: float, blur: float, scaling: float, cell: float) -> list[float]:
@@ -658,7 +656,7 @@ def solve_multiscale(
         sa, sb = src.levels[s_level].a, tgt.levels[level].a
         lu, lv, data, err, it = _sinkhorn(
             sup,
-            sup.kernel(f, g, eps).data,
+            sup.kernel(f, g, eps),
             sa,
             sb,
             tol if last else inner_tol,

@@ -1,0 +1,234 @@
+"""Compiled loops of the multiscale solver's refinement (see :mod:`otsil.multiscale`).
+
+Carrying a truncated kernel one grid level down touches every candidate pair
+a few times: its cost, its kernel value, its row and column sums and maxima,
+and whether it survives truncation. Written as numpy passes that is about
+25 pattern-sized temporaries per level (measured: 85 ns per candidate pair,
+two thirds of a 1024² pixel-to-pixel solve); here it is three compiled passes
+and one vectorised ``exp`` (numpy's, about four times faster than a scalar
+``exp`` in a loop). The results are those of the numpy formulation kept in
+``tests/multiscale_reference.py`` (the tests compare the two) up to rounding.
+
+Conventions: a pattern is CSR (``ptr``, ``cols``), the cost of a pair is
+``|x_i − y_j|^p``, the log-kernel ``(f_i + g_j − C_ij)/ε`` is clipped at 300
+before ``exp`` (a guard: well-scaled potentials keep it ≲ 10), and a pair is
+*kept* when its weight ``a_i K_ij b_j`` is at least ``cut`` times its row's or
+its column's largest, with strictly positive masses ``a``, ``b`` (see
+``multiscale._positive``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["prune", "refine_pairs", "refine_source_pairs"]
+
+
+@njit(cache=True, nogil=True)
+def _row_counts(ptr, s_ptr):
+    """CSR pointer of the pattern in which each child row (``s_ptr``) copies its parent's."""
+    n = s_ptr[-1]
+    out = np.empty(n + 1, dtype=np.int64)
+    out[0] = 0
+    for big in range(len(s_ptr) - 1):
+        span = ptr[big + 1] - ptr[big]
+        for i in range(s_ptr[big], s_ptr[big + 1]):
+            out[i + 1] = out[i] + span
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _inherit(ptr, cols, s_ptr, x0, x1, f, y0, y1, g, inv_eps, p):
+    """Each child row takes its parent's columns: (pointer, columns, costs, log-kernel)."""
+    out_ptr = _row_counts(ptr, s_ptr)
+    total = out_ptr[-1]
+    out_cols = np.empty(total, dtype=np.int64)
+    cost = np.empty(total)
+    s = np.empty(total)
+    for big in range(len(s_ptr) - 1):
+        for i in range(s_ptr[big], s_ptr[big + 1]):
+            t = out_ptr[i]
+            for k in range(ptr[big], ptr[big + 1]):
+                j = cols[k]
+                d0 = x0[i] - y0[j]
+                d1 = x1[i] - y1[j]
+                c = d0 * d0 + d1 * d1
+                if p != 2:
+                    c = np.sqrt(c)
+                out_cols[t] = j
+                cost[t] = c
+                s[t] = min((f[i] + g[j] - c) * inv_eps, 300.0)
+                t += 1
+    return out_ptr, out_cols, cost, s
+
+
+@njit(cache=True, nogil=True)
+def _expand(ptr, cols, keep, t_ptr, x0, x1, f, y0, y1, g, inv_eps, p):
+    """The kept coarse columns of each row replaced by their children (``t_ptr``)."""
+    n = len(ptr) - 1
+    out_ptr = np.empty(n + 1, dtype=np.int64)
+    out_ptr[0] = 0
+    for i in range(n):
+        cnt = 0
+        for k in range(ptr[i], ptr[i + 1]):
+            if keep[k]:
+                cnt += t_ptr[cols[k] + 1] - t_ptr[cols[k]]
+        out_ptr[i + 1] = out_ptr[i] + cnt
+    total = out_ptr[n]
+    out_cols = np.empty(total, dtype=np.int64)
+    cost = np.empty(total)
+    s = np.empty(total)
+    for i in range(n):
+        t = out_ptr[i]
+        for k in range(ptr[i], ptr[i + 1]):
+            if not keep[k]:
+                continue
+            for j in range(t_ptr[cols[k]], t_ptr[cols[k] + 1]):
+                d0 = x0[i] - y0[j]
+                d1 = x1[i] - y1[j]
+                c = d0 * d0 + d1 * d1
+                if p != 2:
+                    c = np.sqrt(c)
+                out_cols[t] = j
+                cost[t] = c
+                s[t] = min((f[i] + g[j] - c) * inv_eps, 300.0)
+                t += 1
+    return out_ptr, out_cols, cost, s
+
+
+@njit(cache=True, nogil=True)
+def _sums_and_weights(ptr, cols, kern, a, b, aw, bw, ncols):
+    """Row sums ``Σ_j K_ij b_j``, column sums ``Σ_i K_ij a_i``; ``kern`` becomes the weights
+    ``bw_j K_ij aw_i``, and their row and column maxima are returned too."""
+    n = len(ptr) - 1
+    rsum = np.zeros(n)
+    csum = np.zeros(ncols)
+    rmax = np.zeros(n)
+    cmax = np.zeros(ncols)
+    for i in range(n):
+        r = 0.0
+        m = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            j = cols[k]
+            kv = kern[k]
+            r += kv * b[j]
+            csum[j] += kv * a[i]
+            w = bw[j] * kv * aw[i]
+            kern[k] = w
+            m = max(m, w)
+            if w > cmax[j]:
+                cmax[j] = w
+        rsum[i] = r
+        rmax[i] = m
+    return rsum, csum, rmax, cmax
+
+
+@njit(cache=True, nogil=True)
+def _maxima(ptr, cols, w, ncols):
+    n = len(ptr) - 1
+    rmax = np.zeros(n)
+    cmax = np.zeros(ncols)
+    for i in range(n):
+        m = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            v = w[k]
+            m = max(m, v)
+            if v > cmax[cols[k]]:
+                cmax[cols[k]] = v
+        rmax[i] = m
+    return rmax, cmax
+
+
+@njit(cache=True, nogil=True)
+def _kept(ptr, cols, w, rmax, cmax, cut):
+    keep = np.empty(len(w), dtype=np.bool_)
+    for i in range(len(ptr) - 1):
+        r = cut * rmax[i]
+        for k in range(ptr[i], ptr[i + 1]):
+            keep[k] = w[k] >= r or w[k] >= cut * cmax[cols[k]]
+    return keep
+
+
+@njit(cache=True, nogil=True)
+def _compact(ptr, cols, cost, w, rmax, cmax, cut):
+    """The kept pairs: ``(ptr, cols, rows, cost, w)``."""
+    n = len(ptr) - 1
+    keep = _kept(ptr, cols, w, rmax, cmax, cut)
+    total = 0
+    for k in range(len(keep)):
+        total += keep[k]
+    out_ptr = np.empty(n + 1, dtype=np.int64)
+    out_cols = np.empty(total, dtype=np.int64)
+    out_rows = np.empty(total, dtype=np.int64)
+    out_cost = np.empty(total)
+    out_w = np.empty(total)
+    t = 0
+    out_ptr[0] = 0
+    for i in range(n):
+        for k in range(ptr[i], ptr[i + 1]):
+            if keep[k]:
+                out_cols[t] = cols[k]
+                out_rows[t] = i
+                out_cost[t] = cost[k]
+                out_w[t] = w[k]
+                t += 1
+        out_ptr[i + 1] = t
+    return out_ptr, out_cols, out_rows, out_cost, out_w
+
+
+def prune(ptr, cols, cost, w, ncols: int, cut: float):
+    """The pairs whose weight ``w`` is at least ``cut`` times their row's or column's
+    largest: ``(ptr, cols, rows, cost, w)`` of the kept ones."""
+    rmax, cmax = _maxima(ptr, cols, w, ncols)
+    return _compact(ptr, cols, cost, w, rmax, cmax, cut)
+
+
+def refine_pairs(ptr, cols, s_ptr, t_ptr, src, f, coarse, gc, tgt, g, eps, p, cut_mid, cut):
+    """Both sides one level down: the fine pattern, its costs, and the c-transform sums.
+
+    Each fine source point ``i`` (a child of coarse source ``I``: ``s_ptr``)
+    is tried against ``I``'s coarse partners ``J`` (``ptr``, ``cols``) with its
+    Taylor potential ``f_i``; the partners within ``cut_mid`` of its or their
+    best are expanded into their children ``j`` (``t_ptr``), whose kernel at
+    ``f_i + g_j`` gives the row sums ``Σ_j K_ij b_j`` and the column sums
+    ``Σ_i K_ij a_i`` (one symmetric c-transform) and is truncated at ``cut``.
+
+    ``src``, ``coarse`` and ``tgt`` are ``(x0, x1, masses, positive masses)`` of
+    the fine source, the coarse target and the fine target.
+    Returns ``(ptr, cols, rows, cost, row_sums, col_sums)``.
+    """
+    x0, x1, a, aw = src
+    yc0, yc1, _, bcw = coarse
+    y0, y1, b, bw = tgt
+    inv_eps = 1.0 / eps
+    mptr, mcols, _, s = _inherit(ptr, cols, s_ptr, x0, x1, f, yc0, yc1, gc, inv_eps, p)
+    np.exp(s, out=s)
+    w = bcw[mcols]
+    w *= s
+    w *= aw[np.repeat(np.arange(len(f)), np.diff(mptr))]
+    keep = _kept(mptr, mcols, w, *_maxima(mptr, mcols, w, len(gc)), cut_mid)
+    fptr, fcols, cost, kern = _expand(mptr, mcols, keep, t_ptr, x0, x1, f, y0, y1, g, inv_eps, p)
+    del mptr, mcols, w, keep
+    np.exp(kern, out=kern)
+    rsum, csum, rmax, cmax = _sums_and_weights(fptr, fcols, kern, a, b, aw, bw, len(g))
+    out_ptr, out_cols, out_rows, out_cost, _ = _compact(fptr, fcols, cost, kern, rmax, cmax, cut)
+    return out_ptr, out_cols, out_rows, out_cost, rsum, csum
+
+
+def refine_source_pairs(ptr, cols, s_ptr, src, f, coarse, gc, eps, p, cut):
+    """The source side one level down against the same target cells.
+
+    Each fine source point takes its parent's partners; returns the pattern
+    truncated at ``cut`` (weights at the Taylor potential ``f``) with its
+    costs, and the row sums ``Σ_j K_ij bc_j`` of the c-transform:
+    ``(ptr, cols, rows, cost, row_sums)``. ``src`` and ``coarse`` are as in
+    :func:`refine_pairs`.
+    """
+    x0, x1, a, aw = src
+    yc0, yc1, bc, bcw = coarse
+    fptr, fcols, cost, kern = _inherit(ptr, cols, s_ptr, x0, x1, f, yc0, yc1, gc, 1.0 / eps, p)
+    np.exp(kern, out=kern)
+    rsum, _, rmax, cmax = _sums_and_weights(fptr, fcols, kern, a, bc, aw, bcw, len(gc))
+    out_ptr, out_cols, out_rows, out_cost, _ = _compact(fptr, fcols, cost, kern, rmax, cmax, cut)
+    return out_ptr, out_cols, out_rows, out_cost, rsum

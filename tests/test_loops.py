@@ -1,0 +1,116 @@
+"""The compiled refinement loops (``otsil._loops``) against their numpy formulation.
+
+``tests/multiscale_reference.py`` keeps the multiscale solver's refinement as
+it was written in numpy passes before the loops were compiled; both compute
+the same pairs in the same order, so supports must agree exactly and
+potentials to rounding.
+"""
+
+from __future__ import annotations
+
+import multiscale_reference as ref
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import otsil.multiscale as ms
+
+
+def _pixels_of_disk(res, cx, cy, r):
+    yy, xx = np.mgrid[:res, :res] + 0.5
+    inside = (xx - cx) ** 2 + (yy - cy) ** 2 < r * r
+    i, j = np.nonzero(inside)
+    return np.column_stack([j + 0.5, i + 0.5]).astype(float)
+
+
+def _problem(seed, n=400, zero_mass=False):
+    rng = np.random.default_rng(seed)
+    y = _pixels_of_disk(48, 28, 22, 11)
+    x = rng.uniform(8, 36, (n, 2))
+    a = rng.uniform(0.5, 1.5, n)
+    if zero_mass:
+        a[rng.random(n) < 0.2] = 0.0
+    return x, a / a.sum(), y, np.full(len(y), 1 / len(y))
+
+
+def _with_reference(monkeypatch):
+    for name in ("_refine", "_refine_source", "_converged_coarse"):
+        monkeypatch.setattr(ms, name, getattr(ref, name))
+
+
+@pytest.mark.parametrize(
+    "p, options, zero_mass",
+    [
+        (2, {}, False),
+        (2, {"source_cell": 2.0}, False),
+        (2, {"target_cell": 0.0, "blur": 0.7}, True),
+        (1, {"blur": 0.5}, False),
+    ],
+)
+def test_solve_matches_the_numpy_refinement(monkeypatch, p, options, zero_mass):
+    x, a, y, b = _problem(1, zero_mass=zero_mass)
+    fast = ms.solve_multiscale(x, a, y, b, p, **options)
+    with monkeypatch.context() as m:
+        _with_reference(m)
+        slow = ms.solve_multiscale(x, a, y, b, p, **options)
+    assert fast.iterations == slow.iterations
+    assert fast.cost == pytest.approx(slow.cost, rel=1e-12)
+    scale = abs(slow.gradient).max()
+    np.testing.assert_allclose(fast.gradient, slow.gradient, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_array_equal(fast.plan.indices, slow.plan.indices)
+    np.testing.assert_allclose(fast.plan.data, slow.plan.data, rtol=1e-10)
+
+
+def _levels(seed, n, m):
+    """A fine and a coarse level of each side, a coarse support and coarse potentials."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0, 24, (n, 2))
+    y = rng.uniform(4, 30, (m, 2))
+    a = rng.uniform(0.2, 1.0, n)
+    a[rng.random(n) < 0.1] = 0.0
+    b = rng.uniform(0.2, 1.0, m)
+    a, b = a / a.sum(), b / b.sum()
+    src = ms._pyramid(x, a, [4.0], np.zeros(2))
+    tgt = ms._pyramid(y, b, [4.0], np.zeros(2))
+    sc, tc = src.levels[1], tgt.levels[1]
+    sup = ms._dense_support(sc.x, tc.x, 2)
+    f = rng.normal(0, 3, len(sc.x))
+    g = rng.normal(0, 3, len(tc.x))
+    return sup, f, g, src.levels, tgt.levels
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10**6), n=st.integers(5, 120), m=st.integers(5, 120))
+def test_each_refinement_step_matches_the_numpy_one(seed, n, m):
+    sup, f, g, (s0, s1), (t0, t1) = _levels(seed, n, m)
+    args = (f, g, s1, t1, s0, t0, 2, 16.0, 4.0, 3.0)
+    fast = ms._refine(sup, None, *args)
+    slow = ref._refine(sup, None, *args)
+    for name in ("indptr", "indices", "rows"):
+        np.testing.assert_array_equal(getattr(fast[0], name), getattr(slow[0], name))
+    np.testing.assert_allclose(fast[0].cost, slow[0].cost, rtol=1e-15)
+    for u, v in zip(fast[1:], slow[1:], strict=True):
+        np.testing.assert_allclose(u, v, rtol=1e-12, atol=1e-12)
+    args = (f, g, s1, t1, s0, 2, 16.0, 4.0, 3.0)
+    fast = ms._refine_source(sup, None, *args)
+    slow = ref._refine_source(sup, None, *args)
+    np.testing.assert_array_equal(fast[0].indices, slow[0].indices)
+    np.testing.assert_array_equal(fast[0].indptr, slow[0].indptr)
+    np.testing.assert_allclose(fast[1], slow[1], rtol=1e-12, atol=1e-12)
+
+
+def test_prune_keeps_row_or_column_best_within_the_cut():
+    """An independent check of the truncation rule on a dense pattern."""
+    rng = np.random.default_rng(3)
+    n, m = 30, 40
+    w = rng.lognormal(0, 3, (n, m))
+    sup = ms._dense_support(rng.random((n, 2)), rng.random((m, 2)), 2)
+    pruned, kept_w = ms._prune(sup, w.ravel(), 4.0)
+    cut = np.exp(-4.0)
+    expected = (w >= cut * w.max(1, keepdims=True)) | (w >= cut * w.max(0, keepdims=True))
+    got = np.zeros((n, m), bool)
+    got[pruned.rows, pruned.indices] = True
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(kept_w, w[expected])
+    np.testing.assert_array_equal(pruned.cost, sup.cost[expected.ravel()])
