@@ -152,29 +152,28 @@ def _kept(ptr, cols, w, rmax, cmax, cut):
 
 @njit(cache=True, nogil=True)
 def _compact(ptr, cols, cost, w, rmax, cmax, cut):
-    """The kept pairs: ``(ptr, cols, rows, cost, w)``."""
+    """The kept pairs: ``(ptr, cols, rows, cost, w)`` (views of arrays sized for all pairs:
+    one pass, no count first)."""
     n = len(ptr) - 1
-    keep = _kept(ptr, cols, w, rmax, cmax, cut)
-    total = 0
-    for k in range(len(keep)):
-        total += keep[k]
+    size = len(w)
     out_ptr = np.empty(n + 1, dtype=np.int64)
-    out_cols = np.empty(total, dtype=np.int64)
-    out_rows = np.empty(total, dtype=np.int64)
-    out_cost = np.empty(total)
-    out_w = np.empty(total)
+    out_cols = np.empty(size, dtype=np.int64)
+    out_rows = np.empty(size, dtype=np.int64)
+    out_cost = np.empty(size)
+    out_w = np.empty(size)
     t = 0
     out_ptr[0] = 0
     for i in range(n):
+        r = cut * rmax[i]
         for k in range(ptr[i], ptr[i + 1]):
-            if keep[k]:
+            if w[k] >= r or w[k] >= cut * cmax[cols[k]]:
                 out_cols[t] = cols[k]
                 out_rows[t] = i
                 out_cost[t] = cost[k]
                 out_w[t] = w[k]
                 t += 1
         out_ptr[i + 1] = t
-    return out_ptr, out_cols, out_rows, out_cost, out_w
+    return out_ptr, out_cols[:t], out_rows[:t], out_cost[:t], out_w[:t]
 
 
 def prune(ptr, cols, cost, w, ncols: int, cut: float):

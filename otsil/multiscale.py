@@ -163,7 +163,7 @@ def _pyramid(x: np.ndarray, a: np.ndarray, sizes: list[float], origin: np.ndarra
         par = rank[parents[k]]
         order = np.argsort(par, kind="stable")
         ptrs[k + 1] = np.searchsorted(par[order], np.arange(len(xs[k + 1]) + 1))
-        new_x[k], new_a[k] = xs[k][order], ms[k][order]
+        new_x[k], new_a[k] = _rows(xs[k], order), ms[k][order]
         rank = np.empty_like(order)
         rank[order] = np.arange(len(order))
     ptrs[0] = None
@@ -176,6 +176,12 @@ def _bounds(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     on a C-ordered (N, 2) array reduces two values at a time and is ~10× slower)."""
     cols = (x[:, 0], x[:, 1])
     return np.array([c.min() for c in cols]), np.array([c.max() for c in cols])
+
+
+def _rows(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``x[idx]`` for a 2-D ``x``: ``take`` along axis 0 is ~9× faster than fancy indexing
+    of (N, 2) rows (measured on 270k rows)."""
+    return np.take(x, idx, axis=0)
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> float:
@@ -397,7 +403,7 @@ def _refine_source(sup, plan, f, g, src_c, tgt_c, src, p, eps_c, eps, truncate):
 def _taylor(f, slope, coarse: _Level, fine: _Level) -> np.ndarray:
     """First-order expansion of a coarse potential at each cell's children."""
     par = np.repeat(np.arange(len(coarse.x)), np.diff(coarse.child_ptr))
-    return f[par] + np.einsum("ij,ij->i", slope[par], fine.x - coarse.x[par])
+    return f[par] + np.einsum("ij,ij->i", _rows(slope, par), fine.x - _rows(coarse.x, par))
 
 
 def _sides(level: _Level) -> tuple[np.ndarray, ...]:
@@ -715,7 +721,7 @@ def _cells(pyramid: _Pyramid, level: int):
         ptr = pyramid.levels[lv].child_ptr[ptr]
     cell = np.repeat(np.arange(len(ptr) - 1), np.diff(ptr))
     pts = pyramid.levels[0]
-    dev = pts.x - pyramid.levels[level].x[cell]
+    dev = pts.x - _rows(pyramid.levels[level].x, cell)
     spread = np.bincount(
         cell, weights=pts.a * np.einsum("ij,ij->i", dev, dev), minlength=len(ptr) - 1
     )
@@ -751,8 +757,8 @@ def _finish(
         share = a_int * _inverse(src.levels[s_level].a)[s_cell]  # each point's share of its cell
         cost += _dot(mass * _inverse(src.levels[s_level].a), spread)
         # each point moves with its cell: the cell's barycentre offset from the cell's centroid
-        offset = xs - src.levels[s_level].x[s_cell]
-        py, mass = py[s_cell] * share[:, None], mass[s_cell] * share
+        offset = xs - _rows(src.levels[s_level].x, s_cell)
+        py, mass = _rows(py, s_cell) * share[:, None], mass[s_cell] * share
         py += mass[:, None] * offset
     if p == 2:
         grad = 2.0 * (a_int[:, None] * xs - py)
@@ -764,11 +770,9 @@ def _finish(
         )
     with np.errstate(invalid="ignore", divide="ignore"):
         bary = np.where(mass[:, None] > 0, py / mass[:, None], xs)
-    perm = src.perm
-    out_grad = np.empty_like(grad)
-    out_grad[perm] = grad
-    out_bary = np.empty_like(bary)
-    out_bary[perm] = bary
+    inv = np.empty_like(src.perm)
+    inv[src.perm] = np.arange(len(inv))
+    out_grad, out_bary = _rows(grad, inv), _rows(bary, inv)
     full = None
     if return_plan:
         indptr, cols = sup.indptr, sup.indices
@@ -782,8 +786,6 @@ def _finish(
         full = sp.csr_matrix((data, tgt.perm[cols], indptr), shape=(sup.shape[0], len(y)))
         if s_level:  # and each source cell's among its points
             full = sp.diags(share) @ full[s_cell]
-        inv = np.empty_like(perm)
-        inv[perm] = np.arange(len(perm))
         full = sp.csr_matrix(full[inv])
     state = MultiscaleState(y=y, b=b, p=p, eps=eps, target=target, g_levels=g_levels)
     return TransportResult(
