@@ -15,7 +15,7 @@ import numpy as np
 from otsil.camera import Camera
 from otsil.mesh import Mesh
 
-__all__ = ["carve", "visual_hull", "view_consistency", "chamfer_distance"]
+__all__ = ["carve", "visual_hull", "view_consistency", "chamfer_distance", "surface_distance"]
 
 
 def _grid(resolution: int, bound: float) -> tuple[np.ndarray, float]:
@@ -113,6 +113,34 @@ def chamfer_distance(a: Mesh, b: Mesh, samples: int = 20000, seed: int = 0) -> f
     da, _ = cKDTree(pb).query(pa)
     db, _ = cKDTree(pa).query(pb)
     return 0.5 * (float(da.mean()) + float(db.mean()))
+
+
+def surface_distance(a: Mesh, b: Mesh, samples: int = 20000, seed: int = 0) -> float:
+    """Symmetric point-to-surface distance between two surfaces.
+
+    As :func:`chamfer_distance` (the same samples for the same ``seed``), but
+    each sample's distance is to the nearest point of the other *surface*, not
+    of its samples, so two samplings of one surface score 0 instead of the
+    sampling floor (about 0.008 for 20,000 samples of a unit-sphere-sized
+    mesh).
+    """
+    rng = np.random.default_rng(seed)
+    pa, pb = _sample_surface(a, samples, rng), _sample_surface(b, samples, rng)
+    return 0.5 * (
+        float(point_surface_distance(pa, b).mean()) + float(point_surface_distance(pb, a).mean())
+    )
+
+
+def point_surface_distance(points: np.ndarray, mesh: Mesh) -> np.ndarray:
+    """Distance (N,) from each point (N, 3) to the nearest point of the mesh's triangles."""
+    import igl
+
+    sq, _, _ = igl.point_mesh_squared_distance(
+        np.ascontiguousarray(points, dtype=np.float64),
+        np.ascontiguousarray(mesh.vertices, dtype=np.float64),
+        np.ascontiguousarray(mesh.faces, dtype=np.int64),
+    )
+    return np.sqrt(np.maximum(sq, 0.0))
 
 
 def _sample_surface(mesh: Mesh, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -11,7 +11,15 @@ from otsil.camera import Camera
 from otsil.mesh import Mesh
 from otsil.morph import morph
 from otsil.raster import rasterize
-from otsil.visual_hull import carve, chamfer_distance, view_consistency, visual_hull
+from otsil.visual_hull import (
+    _sample_surface,
+    carve,
+    chamfer_distance,
+    point_surface_distance,
+    surface_distance,
+    view_consistency,
+    visual_hull,
+)
 
 
 def ortho(eye, up=(0, 1, 0), res=128):
@@ -50,6 +58,36 @@ def test_chamfer_distance_measures_the_gap_between_surfaces():
     assert chamfer_distance(s, s) < 0.02
     assert chamfer_distance(s, bigger) == pytest.approx(0.1, abs=0.02)
     assert chamfer_distance(s, bigger) == pytest.approx(chamfer_distance(bigger, s), rel=0.05)
+
+
+def test_point_surface_distance_matches_the_distance_to_a_box():
+    box = shapes.box()  # [-0.5, 0.5]^3, 12 triangles
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-1.5, 1.5, size=(2000, 3))
+    outside = np.any(np.abs(p) > 0.5, axis=1)
+    # independent: outside an axis-aligned box the distance is the norm of the overshoot;
+    # inside it, the distance to the nearest face
+    expected = np.where(
+        outside,
+        np.linalg.norm(np.maximum(np.abs(p) - 0.5, 0.0), axis=1),
+        (0.5 - np.abs(p)).min(axis=1),
+    )
+    np.testing.assert_allclose(point_surface_distance(p, box), expected, rtol=1e-9, atol=1e-12)
+
+
+def test_surface_distance_has_no_sampling_floor():
+    s = shapes.sphere(3)
+    assert surface_distance(s, s) < 1e-12  # where the Chamfer distance keeps its floor
+    assert chamfer_distance(s, s) > 0.005
+    # a box in a box 0.1 larger on every side: every sample of the inner one is 0.1 from
+    # the outer surface (faces, edges and corners alike)
+    inner, outer = shapes.box(), Mesh(shapes.box().vertices * 1.2, shapes.box().faces)
+    rng = np.random.default_rng(0)
+    pi = _sample_surface(inner, 20000, rng)
+    po = _sample_surface(outer, 20000, rng)
+    np.testing.assert_allclose(point_surface_distance(pi, outer), 0.1, rtol=1e-9)
+    away = np.linalg.norm(np.maximum(np.abs(po) - 0.5, 0.0), axis=1)
+    assert surface_distance(inner, outer) == pytest.approx(0.5 * (0.1 + away.mean()), rel=1e-9)
 
 
 def test_inconsistent_views_warn_but_do_not_crash():
