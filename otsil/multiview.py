@@ -95,7 +95,7 @@ def groove_fill(mesh: Mesh) -> np.ndarray:
     return np.maximum(height, 0.0)[:, None] * n
 
 
-def rim_distance(mesh: Mesh, camera: Camera) -> np.ndarray:
+def rim_distance(mesh: Mesh, camera: Camera, *, topology=None) -> np.ndarray:
     """Distance in pixels (V,) from each projected vertex to the boundary of the mesh's silhouette.
 
     The silhouette is the mesh's own rendered mask under ``camera``; inside it
@@ -105,23 +105,38 @@ def rim_distance(mesh: Mesh, camera: Camera) -> np.ndarray:
     projection. Vertices projecting outside the image get ``inf``.
     Small values mark the vertices that shape this view's silhouette: visible
     contour-generator vertices, not occluded ones or folds inside the outline.
+    ``topology`` is :func:`otsil.raster.mask_topology` of the faces (computed
+    when None).
+
+    The transforms run on the smallest window holding the silhouette and the
+    projected vertices, one pixel wider where the image allows: the same
+    distances as on the whole image (clamping a pixel outside the window onto
+    it brings it closer to every pixel inside, and the margin is background),
+    at a fraction of the cost.
     """
     from scipy.ndimage import distance_transform_edt
 
-    from otsil.raster import rasterize
+    from otsil.raster import rasterize_mask
 
-    mask = rasterize(mesh, camera).mask
+    mask = rasterize_mask(mesh, camera, topology=topology)
     if not mask.any():
         return np.full(mesh.n_vertices, np.inf)
-    # the outline runs half a pixel from the centres of the pixels on either side of it
-    dist = np.where(mask, distance_transform_edt(mask), distance_transform_edt(~mask)) - 0.5
     uv, _ = camera.project(mesh.vertices)
     with np.errstate(invalid="ignore"):
         j, i = np.floor(uv[:, 0]), np.floor(uv[:, 1])
     inside = np.isfinite(uv).all(axis=1) & (i >= 0) & (i < camera.height)
     inside &= (j >= 0) & (j < camera.width)
+    i, j = i[inside].astype(np.int64), j[inside].astype(np.int64)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    r0 = max(min(rows[0], i.min(initial=rows[0])) - 1, 0)
+    r1 = min(max(rows[-1], i.max(initial=rows[-1])) + 2, camera.height)
+    c0 = max(min(cols[0], j.min(initial=cols[0])) - 1, 0)
+    c1 = min(max(cols[-1], j.max(initial=cols[-1])) + 2, camera.width)
+    win = mask[r0:r1, c0:c1]
+    # the outline runs half a pixel from the centres of the pixels on either side of it
+    dist = np.where(win, distance_transform_edt(win), distance_transform_edt(~win)) - 0.5
     out = np.full(mesh.n_vertices, np.inf)
-    out[inside] = dist[i[inside].astype(np.int64), j[inside].astype(np.int64)]
+    out[inside] = dist[i - r0, j - c0]
     return out
 
 
@@ -151,9 +166,12 @@ def view_weights(
     if rule == "rim":
         if not rim_width > 0:
             raise ValueError(f"rim_width must be positive, got {rim_width}")
+        from otsil.raster import mask_topology
+
+        topology = mask_topology(mesh.faces)
         w = np.empty((k, mesh.n_vertices))
         for i, cam in enumerate(cameras):
-            w[i] = np.exp(-((rim_distance(mesh, cam) / rim_width) ** 2))
+            w[i] = np.exp(-((rim_distance(mesh, cam, topology=topology) / rim_width) ** 2))
         return w
     n = vertex_normals(mesh)
     w = np.empty((k, mesh.n_vertices))

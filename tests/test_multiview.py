@@ -87,6 +87,33 @@ def test_rim_distance_is_small_on_the_outline_and_the_radius_at_the_centre():
     assert np.all(np.isinf(rim_distance(m, far)))
 
 
+def _rim_distance_on_the_whole_image(mesh, cam):
+    from scipy.ndimage import distance_transform_edt
+
+    mask = rasterize(mesh, cam).mask
+    dist = np.where(mask, distance_transform_edt(mask), distance_transform_edt(~mask)) - 0.5
+    uv, _ = cam.project(mesh.vertices)
+    j, i = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+    ok = (i >= 0) & (i < cam.height) & (j >= 0) & (j < cam.width)
+    out = np.full(mesh.n_vertices, np.inf)
+    out[ok] = dist[i[ok], j[ok]]
+    return out
+
+
+@pytest.mark.parametrize(
+    "eye, target",
+    [((0.0, 0.0, 6.0), (0, 0, 0)), ((1.5, 0.5, 4.0), (0, 0, 0)), ((0.0, 0.0, 3.5), (0.9, 0.2, 0))],
+)
+def test_rim_distance_on_its_window_equals_the_whole_image_transform(eye, target):
+    # a lumpy mesh, small in the image, oblique, and cut by two image borders
+    m = shapes.sphere(3)
+    rng = np.random.default_rng(4)
+    m = Mesh(m.vertices * (1 + 0.15 * rng.standard_normal((m.n_vertices, 1))), m.faces)
+    cam = Camera.look_at(eye, target=target, resolution=(80, 64))
+    expected = _rim_distance_on_the_whole_image(m, cam)
+    np.testing.assert_array_equal(rim_distance(m, cam), expected)
+
+
 def test_rim_rule_keeps_the_normal_part_of_the_views_that_see_the_vertex_on_their_outline():
     m = shapes.sphere(3)
     cams = ring_cameras(2, resolution=192, start=90.0)  # along +x and -x
