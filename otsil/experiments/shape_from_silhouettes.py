@@ -6,13 +6,19 @@ Start from a sphere, morph it with K views on a Fibonacci sphere of cameras
 and against the true mesh by the symmetric Chamfer distance. The classical
 anchor is the visual hull of the same K views carved on a voxel grid and
 meshed by marching cubes. The ``rim`` rule runs at every K, the plain ``mean`` at
-the K its configuration lists.
+the K its configuration lists. The morph runs centroid stages that find the shape
+coarse to fine, then (for the rules in ``carve_rules``) a stage of otsil's W2
+pixel strategy that carves the silhouette notches the centroid flow leaves webbed
+(between legs, under the neck); the rows before carving are scored as well. Each
+row also gives the point-to-surface distance (``surface_distance``) on the same
+samples as the Chamfer distance.
 """
 
 from __future__ import annotations
 
 import json
 import time
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,24 +30,51 @@ from otsil.metrics import iou
 from otsil.morph import morph
 from otsil.multiview import ring_cameras, sphere_cameras
 from otsil.raster import rasterize
-from otsil.visual_hull import chamfer_distance, visual_hull
+from otsil.visual_hull import chamfer_distance, surface_distance, visual_hull
 
-#: ``stages`` per model: coarse to fine, (icosphere subdivisions, iterations, Large Steps
-#: lr, image downsampling factor) each; a stage starts from the previous one's mesh
-#: subdivided to that level and estimates velocities on the views' masks downsampled by
-#: that factor (evaluation is always at full resolution). ``stages_by_k`` overrides them
-#: for some K, ``rules`` lists the K each combination rule runs at: the plain mean only
-#: where the report compares it, to stay inside the 15-minute budget. Both models end on
-#: 10,242 vertices at 512².
-_STAGES = ((3, 30, 0.3, 2), (4, 40, 0.1, 1), (5, 30, 0.03, 1))
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage of :func:`recover`'s coarse-to-fine schedule.
+
+    The stage starts from the previous stage's mesh subdivided to
+    ``subdivisions`` (an icosphere at that level for the first stage), builds a
+    new Large Steps integrator (``lambda_``, ``lr``) on it and runs
+    ``iterations`` steps of ``strategy`` against the views' masks downsampled by
+    ``factor`` (evaluation is always at full resolution).
+    """
+
+    subdivisions: int
+    iterations: int
+    lr: float
+    factor: int = 1
+    strategy: str = "centroids"
+    lambda_: float = 19.0
+
+
+#: Options of each strategy a stage may name. Centroids: area-weighted masses, so
+#: a shape with the right silhouette is a fixed point. Pixels (otsil's W2): render
+#: at the masks' own resolution; the notches it carves are a few pixels wide.
+_STRATEGY_OPTIONS = {"centroids": {"weights": "area"}, "pixels": {"resolution": None}}
+#: The centroid stages find the shape: 642 → 2,562 → 10,242 vertices.
+_SHAPE = (Stage(3, 30, 0.3, 2), Stage(4, 40, 0.1, 2), Stage(5, 15, 0.03))
+#: The pixel stage carves the silhouette notches the centroid flow leaves webbed.
+_CARVE = (Stage(5, 30, 0.03, strategy="pixels", lambda_=4.0),)
+#: ``stages`` per model, coarse to fine, then ``carve`` for the rules in ``carve_rules``
+#: (the rows before carving are scored too); ``stages_by_k`` and ``carve_by_k`` override
+#: them for some K; ``rules`` lists the K each combination rule runs at: the plain mean
+#: only where the report compares it, to stay inside the 15-minute budget.
 FULL = dict(models=("spot", "puppet"), ks=(1, 2, 4, 8, 16), resolution=512,
-            stages={"spot": _STAGES, "puppet": _STAGES}, stages_by_k={},
+            stages={"spot": _SHAPE, "puppet": _SHAPE}, carve={"spot": _CARVE, "puppet": _CARVE},
+            stages_by_k={}, carve_by_k={}, carve_rules=("rim",),
             rules={"rim": (1, 2, 4, 8, 16), "mean": (2, 8)}, hull_resolution=192,
-            strategy_options={"weights": "area"})  # fmt: skip
+            strategy_options=_STRATEGY_OPTIONS)  # fmt: skip
 QUICK = dict(models=("puppet",), ks=(1, 4), resolution=128,
-             stages={"puppet": ((2, 15, 0.3, 1), (3, 10, 0.1, 1))}, stages_by_k={},
+             stages={"puppet": (Stage(2, 15, 0.3), Stage(3, 10, 0.1))},
+             carve={"puppet": (Stage(3, 5, 0.03, strategy="pixels", lambda_=4.0),)},
+             stages_by_k={}, carve_by_k={}, carve_rules=("rim",),
              rules={"rim": (1, 4)}, hull_resolution=64,
-             strategy_options={"weights": "area"})  # fmt: skip
+             strategy_options=_STRATEGY_OPTIONS)  # fmt: skip
 
 
 def held_out_cameras(resolution: int):
@@ -63,22 +96,24 @@ def downsample(camera, mask, factor: int):
     return camera.with_resolution((w // factor, h // factor)), blocks >= 0.5
 
 
-def recover(views, stages, rule: str, strategy_options=None):
-    """Morph a sphere through the coarse-to-fine ``stages``; the last stage's :class:`MorphResult`.
+def recover(views, stages, rule: str, strategy_options=None, mesh=None):
+    """Morph ``mesh`` (default: a sphere) through the :class:`Stage` list; the last stage's result.
+
+    ``strategy_options`` maps a strategy name to its options.
 
     Large Steps with λ = 19 smooths the high frequencies of a fine mesh so much
     that a fine sphere stays a blob; a coarse sphere finds the overall shape
     fast and each subdivided stage (with a smaller step) adds the detail.
     """
-    mesh = None
-    for subdivisions, iterations, lr, factor in stages:
+    for st in stages:
         if mesh is None:
-            mesh = shapes.sphere(subdivisions)
-        while mesh.n_faces < 20 * 4**subdivisions:
+            mesh = shapes.sphere(st.subdivisions)
+        while mesh.n_faces < 20 * 4**st.subdivisions:
             mesh = subdivide(mesh)
-        r = morph(mesh, [downsample(c, m, factor) for c, m in views], normalize=False,
-                  iterations=iterations, combine=rule, save=None,
-                  strategy_options=strategy_options, integrator_options={"lr": lr})  # fmt: skip
+        r = morph(mesh, [downsample(c, m, st.factor) for c, m in views], normalize=False,
+                  iterations=st.iterations, combine=rule, save=None, strategy=st.strategy,
+                  strategy_options=(strategy_options or {}).get(st.strategy),
+                  integrator_options={"lr": st.lr, "lambda_": st.lambda_})  # fmt: skip
         mesh = r.mesh
     return r
 
@@ -102,14 +137,26 @@ def run(out, quick: bool = False) -> dict:
             meshes[(model, k, "visual hull")] = hull
             _report(rows[-1])
             stages = cfg["stages_by_k"].get(model, {}).get(k, cfg["stages"][model])
+            carve = cfg["carve_by_k"].get(model, {}).get(k, cfg["carve"][model])
             for rule in [r for r, ks in cfg["rules"].items() if k in ks]:
-                t = time.perf_counter()
-                c = time.process_time()
+                carved = rule in cfg["carve_rules"] and len(carve) > 0
+                t, c = time.perf_counter(), time.process_time()
                 r = recover(views, stages, rule, cfg["strategy_options"])
+                seconds, cpu = time.perf_counter() - t, time.process_time() - c
+                label = f"otsil ({rule}, before carving)" if carved else f"otsil ({rule})"
+                rows.append(_row(model, k, label, r.mesh, truth, test_cams, seconds,
+                                 train_iou=r.iou[-1], cpu=cpu))  # fmt: skip
+                meshes[(model, k, label)] = r.mesh
+                _report(rows[-1])
+                if not carved:
+                    continue
+                t, c = time.perf_counter(), time.process_time()
+                r = recover(views, carve, rule, cfg["strategy_options"], mesh=r.mesh)
+                seconds += time.perf_counter() - t
+                cpu += time.process_time() - c
                 label = f"otsil ({rule})"
-                rows.append(_row(model, k, label, r.mesh, truth, test_cams,
-                                 time.perf_counter() - t, train_iou=r.iou[-1],
-                                 cpu=time.process_time() - c))  # fmt: skip
+                rows.append(_row(model, k, label, r.mesh, truth, test_cams, seconds,
+                                 train_iou=r.iou[-1], cpu=cpu))  # fmt: skip
                 meshes[(model, k, label)] = r.mesh
                 _report(rows[-1])
     totals = {
@@ -117,7 +164,9 @@ def run(out, quick: bool = False) -> dict:
         "cpu_seconds": time.process_time() - start_cpu,
     }
     with atomic_path(out / "shape_from_silhouettes.json", overwrite=True) as tmp:
-        tmp.write_text(json.dumps({"config": cfg, "rows": rows, **totals}, indent=1))
+        tmp.write_text(
+            json.dumps({"config": cfg, "rows": rows, **totals}, indent=1, default=asdict)
+        )
     _write_csv(rows, out / "shape_from_silhouettes.csv")
     _plot(rows, out / "held_out_iou.png")
     _figure(meshes, cfg, out / "recovered.png")
@@ -125,7 +174,7 @@ def run(out, quick: bool = False) -> dict:
 
 
 def _report(row) -> None:
-    print(f"{row['model']} K={row['views']:2d} {row['method']:14s} held-out IoU "
+    print(f"{row['model']} K={row['views']:2d} {row['method']:27s} held-out IoU "
           f"{row['held_out_iou']:.3f} Chamfer {row['chamfer']:.4f} "
           f"({row['seconds']:.0f} s, {row['cpu_seconds']:.0f} s CPU)", flush=True)  # fmt: skip
 
@@ -135,6 +184,7 @@ def _row(model, k, method, mesh, truth, cams, seconds, train_iou=float("nan"), c
         "model": model, "views": k, "method": method,
         "held_out_iou": evaluate(mesh, truth, cams),
         "chamfer": chamfer_distance(mesh, truth),
+        "surface_distance": surface_distance(mesh, truth),
         "train_iou": float(train_iou), "seconds": seconds, "cpu_seconds": cpu,
     }  # fmt: skip
 
@@ -182,7 +232,9 @@ def _figure(meshes, cfg, path):
     k = 8 if 8 in cfg["ks"] else max(cfg["ks"])
     cam = held_out_cameras(256)[1]
     models = cfg["models"]
-    methods = ["visual hull"] + [f"otsil ({r})" for r, ks in cfg["rules"].items() if k in ks]
+    methods = ["visual hull"] + sorted(
+        {m for (_, kk, m) in meshes if kk == k and m != "visual hull"}
+    )
     fig = Figure(figsize=(2.6 * (1 + len(methods)), 2.8 * len(models)))
     axes = fig.subplots(len(models), 1 + len(methods), squeeze=False)
     for row, model in enumerate(models):
