@@ -152,6 +152,10 @@ def run_one(name, solver):
         }[solver]
         if p == 1:
             kw.setdefault("blur", 0.25)
+        # load the compiled loops first (a one-time cost per process, timed separately)
+        c0 = time.process_time()
+        solve_multiscale(x[:200], None, y[:200], None, p)
+        out["load_cpu"] = time.process_time() - c0
         if name.endswith("_warm"):
             r0 = solve_multiscale(x, a, y, b, p, return_plan=False, **kw)
             x = moved(x, y)
@@ -160,7 +164,7 @@ def run_one(name, solver):
         else:
             c0 = time.process_time()
             r = solve_multiscale(x, a, y, b, p, return_plan=False, **kw)
-        out = dict(
+        out.update(
             cpu=time.process_time() - c0,
             seconds=r.seconds,
             cost=r.cost,
@@ -243,6 +247,7 @@ def main():
                     cost_rel=r["cost"] / ref["cost"] - 1,
                     cos=cos,
                     ref_seconds=ref["seconds"],
+                    load_cpu=r.get("load_cpu", float("nan")),
                 )
             rows.append(row)
             print(row, flush=True)
@@ -256,7 +261,9 @@ def main():
         "solver process's CPU time (otsil rows only): the machine is shared, so wall time "
         "includes waiting for a core. otsil rows return cost and gradient, not the plan "
         "(`return_plan=False`, as the deformation loop does; an entropic plan at a few pixels' "
-        "blur on 3·10⁵ points has 10⁷–10⁸ entries). GeomLoss is compared in its own section "
+        "blur on 3·10⁵ points has 10⁷–10⁸ entries). otsil rows are timed after one small solve "
+        "in the same process that loads the numba-compiled loops from their cache (a one-time "
+        "cost per process, given below the table). GeomLoss is compared in its own section "
         "(`bench_geomloss`). `auto_relative_blur` = `auto` with "
         "`relative_blur=0.05` (the blur stops at 5% of the current W2). `auto_source_cell` = "
         "`auto` with `source_cell=2` (the "
@@ -279,6 +286,13 @@ def main():
                 f"{r['cpu']:.3f} | {r['peak_mib']:.0f} | {r['cost_rel']:+.2%} | {r['cos']:.4f} | "
                 f"{r['ref']} | {r['ref_seconds']:.2f} |"
             )
+    loads = [r["load_cpu"] for r in rows if np.isfinite(r.get("load_cpu", np.nan))]
+    if loads:
+        lines += [
+            "",
+            f"Loading the compiled loops (first solve in a process, from numba's cache): median "
+            f"{np.median(loads):.2f} CPU s over the otsil rows.",
+        ]
     loop_line = _loop_row(args)
     if loop_line:
         lines += ["", loop_line]
