@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["prune", "refine_pairs", "refine_source_pairs"]
+__all__ = ["grid_cells", "group_by", "prune", "refine_pairs", "refine_source_pairs"]
 
 
 @njit(cache=True, nogil=True)
@@ -231,3 +231,63 @@ def refine_source_pairs(ptr, cols, s_ptr, src, f, coarse, gc, eps, p, cut):
     rsum, _, rmax, cmax = _sums_and_weights(fptr, fcols, kern, a, bc, aw, bcw, len(gc))
     out_ptr, out_cols, out_rows, out_cost, _ = _compact(fptr, fcols, cost, kern, rmax, cmax, cut)
     return out_ptr, out_cols, out_rows, out_cost, rsum
+
+
+@njit(cache=True, nogil=True)
+def grid_cells(x0, x1, a, h, o0, o1):
+    """Cells of a grid of size ``h`` at origin ``(o0, o1)`` holding the points, numbered in
+    row-major order of the occupied ones: ``(inverse, masses, Σ a·x, Σ a·y, counts)``, or
+    an empty inverse when the grid's bounding box exceeds ``8 n + 1024`` cells."""
+    n = len(x0)
+    ix = np.empty(n, dtype=np.int64)
+    iy = np.empty(n, dtype=np.int64)
+    w = 0
+    for k in range(n):
+        # a coarse centroid of points stacked on the origin can round one ulp below it
+        ix[k] = max(np.int64(np.floor((x0[k] - o0) / h)), 0)
+        iy[k] = max(np.int64(np.floor((x1[k] - o1) / h)), 0)
+        w = max(w, ix[k] + 1)
+    span = 0
+    for k in range(n):
+        ix[k] += iy[k] * w
+        span = max(span, ix[k] + 1)
+    empty = np.empty(0, dtype=np.int64)
+    if span > 8 * n + 1024:
+        return empty, np.empty(0), np.empty(0), np.empty(0), empty
+    lookup = np.zeros(span, dtype=np.int64)
+    for k in range(n):
+        lookup[ix[k]] = 1
+    cells = 0
+    for s in range(span):
+        if lookup[s]:
+            lookup[s] = cells
+            cells += 1
+    inv = np.empty(n, dtype=np.int64)
+    m = np.zeros(cells)
+    sx = np.zeros(cells)
+    sy = np.zeros(cells)
+    cnt = np.zeros(cells, dtype=np.int64)
+    for k in range(n):
+        c = lookup[ix[k]]
+        inv[k] = c
+        m[c] += a[k]
+        sx[c] += a[k] * x0[k]
+        sy[c] += a[k] * x1[k]
+        cnt[c] += 1
+    return inv, m, sx, sy, cnt
+
+
+@njit(cache=True, nogil=True)
+def group_by(par, n_groups):
+    """Stable order of ``par`` by value (a counting sort) and the groups' CSR pointer."""
+    ptr = np.zeros(n_groups + 1, dtype=np.int64)
+    for k in range(len(par)):
+        ptr[par[k] + 1] += 1
+    for g in range(n_groups):
+        ptr[g + 1] += ptr[g]
+    pos = ptr[:-1].copy()
+    order = np.empty(len(par), dtype=np.int64)
+    for k in range(len(par)):
+        order[pos[par[k]]] = k
+        pos[par[k]] += 1
+    return order, ptr

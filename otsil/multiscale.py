@@ -121,28 +121,22 @@ _STALL_WINDOW = 20
 
 def _bin(x: np.ndarray, a: np.ndarray, h: float, origin: np.ndarray):
     """Bin points on a grid of cell ``h``; returns (centroids, masses, inverse)."""
-    # a coarse centroid of points stacked on the origin can round one ulp below it
-    ij = np.maximum(np.floor((x - origin) / h).astype(np.int64), 0)
-    w = int(ij[:, 0].max()) + 1
-    key = ij[:, 1] * w + ij[:, 0]
-    span = int(key.max()) + 1
-    if span <= 8 * len(x) + 1024:
-        used = np.bincount(key, minlength=span) > 0
-        lookup = np.cumsum(used) - 1
-        inv = lookup[key]
-        n = int(used.sum())
-    else:
-        _, inv = np.unique(key, return_inverse=True)
+    x0, x1 = np.ascontiguousarray(x[:, 0]), np.ascontiguousarray(x[:, 1])
+    inv, m, sx, sy, cnt = _loops.grid_cells(x0, x1, a, float(h), *map(float, origin))
+    if len(inv) == 0 and len(x):  # a sparse grid: number the occupied cells by sorting
+        ij = np.maximum(np.floor((x - origin) / h).astype(np.int64), 0)
+        _, inv = np.unique(ij[:, 1] * (int(ij[:, 0].max()) + 1) + ij[:, 0], return_inverse=True)
         n = int(inv.max()) + 1
-    m = np.bincount(inv, weights=a, minlength=n)
-    c = np.column_stack([np.bincount(inv, weights=a * x[:, k], minlength=n) for k in range(2)])
+        m = np.bincount(inv, weights=a, minlength=n)
+        sx, sy = (np.bincount(inv, weights=a * xk, minlength=n) for xk in (x0, x1))
+        cnt = np.bincount(inv, minlength=n)
+    c = np.column_stack([sx, sy])
     with np.errstate(invalid="ignore", divide="ignore"):
         c = np.where(m[:, None] > 0, c / m[:, None], 0.0)
     # a cell of zero mass still needs a position: use the plain mean of its points
-    if np.any(m <= 0):
-        cnt = np.bincount(inv, minlength=n)
-        mean = np.column_stack([np.bincount(inv, weights=x[:, k], minlength=n) for k in range(2)])
-        zero = m <= 0
+    zero = m <= 0
+    if np.any(zero):
+        mean = np.column_stack([np.bincount(inv, weights=xk, minlength=len(m)) for xk in (x0, x1)])
         c[zero] = mean[zero] / cnt[zero, None]
     return c, m, inv
 
@@ -161,8 +155,7 @@ def _pyramid(x: np.ndarray, a: np.ndarray, sizes: list[float], origin: np.ndarra
     order = rank
     for k in range(top - 1, -1, -1):
         par = rank[parents[k]]
-        order = np.argsort(par, kind="stable")
-        ptrs[k + 1] = np.searchsorted(par[order], np.arange(len(xs[k + 1]) + 1))
+        order, ptrs[k + 1] = _loops.group_by(par, len(xs[k + 1]))
         new_x[k], new_a[k] = _rows(xs[k], order), ms[k][order]
         rank = np.empty_like(order)
         rank[order] = np.arange(len(order))

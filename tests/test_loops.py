@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import otsil.multiscale as ms
+from otsil import _loops
 
 
 def _pixels_of_disk(res, cx, cy, r):
@@ -114,3 +115,31 @@ def test_prune_keeps_row_or_column_best_within_the_cut():
     np.testing.assert_array_equal(got, expected)
     np.testing.assert_array_equal(kept_w, w[expected])
     np.testing.assert_array_equal(pruned.cost, sup.cost[expected.ravel()])
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10**6), n=st.integers(1, 300), groups=st.integers(1, 50))
+def test_group_by_is_a_stable_sort(seed, n, groups):
+    par = np.random.default_rng(seed).integers(0, groups, n)
+    order, ptr = _loops.group_by(par, groups)
+    np.testing.assert_array_equal(order, np.argsort(par, kind="stable"))
+    np.testing.assert_array_equal(ptr, np.searchsorted(np.sort(par), np.arange(groups + 1)))
+
+
+@pytest.mark.parametrize("spread", [30.0, 1e5])  # a dense grid, and one numbered by sorting
+def test_bin_sums_masses_and_centroids_per_cell(spread):
+    rng = np.random.default_rng(5)
+    x = rng.uniform(0, spread, (500, 2))
+    x[:50] = x[50:100]  # shared cells
+    a = rng.uniform(0, 1, 500)
+    a[:20] = 0.0  # massless points, some alone in their cell
+    c, m, inv = ms._bin(x, a, 4.0, np.zeros(2))
+    keys = [tuple(k) for k in np.floor(x / 4.0).astype(int)]
+    cells = sorted(set(keys), key=lambda k: (k[1], k[0]))
+    assert len(m) == len(cells)
+    for i, cell in enumerate(cells):
+        members = [k for k, key in enumerate(keys) if key == cell]
+        assert set(np.flatnonzero(inv == i)) == set(members)
+        assert m[i] == pytest.approx(a[members].sum(), rel=1e-12, abs=1e-15)
+        w = a[members] if a[members].sum() > 0 else np.ones(len(members))
+        np.testing.assert_allclose(c[i], (w[:, None] * x[members]).sum(0) / w.sum(), rtol=1e-12)
