@@ -57,7 +57,7 @@ class Stage:
 #: at the masks' own resolution; the notches it carves are a few pixels wide.
 _STRATEGY_OPTIONS = {"centroids": {"weights": "area"}, "pixels": {"resolution": None}}
 #: The centroid stages find the shape: 642 → 2,562 → 10,242 vertices.
-_SHAPE = (Stage(3, 30, 0.3, 2), Stage(4, 40, 0.1, 2), Stage(5, 15, 0.03))
+_SHAPE = (Stage(3, 30, 0.3, 2), Stage(4, 40, 0.1), Stage(5, 10, 0.03))
 #: The pixel stage carves the silhouette notches the centroid flow leaves webbed.
 _CARVE = (Stage(5, 30, 0.03, strategy="pixels", lambda_=4.0),)
 #: ``stages`` per model, coarse to fine, then ``carve`` for the rules in ``carve_rules``
