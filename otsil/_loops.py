@@ -38,6 +38,17 @@ def _row_counts(ptr, s_ptr):
     return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _pair(x0, x1, f, y0, y1, g, inv_eps, p):
+    """Cost and clipped log-kernel of one pair."""
+    d0 = x0 - y0
+    d1 = x1 - y1
+    c = d0 * d0 + d1 * d1
+    if p != 2:
+        c = np.sqrt(c)
+    return c, min((f + g - c) * inv_eps, 300.0)
+
+
 @njit(cache=True, nogil=True)
 def _inherit(ptr, cols, s_ptr, x0, x1, f, y0, y1, g, inv_eps, p):
     """Each child row takes its parent's columns: (pointer, columns, costs, log-kernel)."""
@@ -51,14 +62,8 @@ def _inherit(ptr, cols, s_ptr, x0, x1, f, y0, y1, g, inv_eps, p):
             t = out_ptr[i]
             for k in range(ptr[big], ptr[big + 1]):
                 j = cols[k]
-                d0 = x0[i] - y0[j]
-                d1 = x1[i] - y1[j]
-                c = d0 * d0 + d1 * d1
-                if p != 2:
-                    c = np.sqrt(c)
                 out_cols[t] = j
-                cost[t] = c
-                s[t] = min((f[i] + g[j] - c) * inv_eps, 300.0)
+                cost[t], s[t] = _pair(x0[i], x1[i], f[i], y0[j], y1[j], g[j], inv_eps, p)
                 t += 1
     return out_ptr, out_cols, cost, s
 
@@ -85,14 +90,8 @@ def _expand(ptr, cols, keep, t_ptr, x0, x1, f, y0, y1, g, inv_eps, p):
             if not keep[k]:
                 continue
             for j in range(t_ptr[cols[k]], t_ptr[cols[k] + 1]):
-                d0 = x0[i] - y0[j]
-                d1 = x1[i] - y1[j]
-                c = d0 * d0 + d1 * d1
-                if p != 2:
-                    c = np.sqrt(c)
                 out_cols[t] = j
-                cost[t] = c
-                s[t] = min((f[i] + g[j] - c) * inv_eps, 300.0)
+                cost[t], s[t] = _pair(x0[i], x1[i], f[i], y0[j], y1[j], g[j], inv_eps, p)
                 t += 1
     return out_ptr, out_cols, cost, s
 
