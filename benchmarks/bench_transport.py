@@ -141,13 +141,14 @@ def run_one(name, solver):
     a = np.full(len(x), 1 / len(x))
     b = np.full(len(y), 1 / len(y))
     out = {}
-    if solver in ("auto", "auto_source_cell", "auto_relative_blur", "reference_finest"):
+    if solver.startswith("auto") or solver == "reference_finest":
         from otsil.multiscale import solve_multiscale
 
         kw = {
             "auto": {},
             "auto_source_cell": dict(source_cell=2.0),
             "auto_relative_blur": dict(relative_blur=0.05),
+            "auto_loop": dict(source_cell=2.0, relative_blur=0.05),
             "reference_finest": dict(blur=0.5, tol=1e-3, max_iter=3000, relative_blur=0.0),
         }[solver]
         if p == 1:
@@ -217,8 +218,7 @@ def main():
         exact_ok = len(x) * len(y) <= (10500**2 if not args.quick else 3000**2)
         ref_solver = "emd" if exact_ok else "reference_finest"
         ref = subprocess_run(name, ref_solver, 900)
-        solvers = ["auto", "auto_relative_blur"]
-        solvers += ["auto_source_cell"] if name.startswith("px_px_") else []
+        solvers = ["auto", "auto_relative_blur", "auto_source_cell", "auto_loop"]
         if len(x) * len(y) <= 10500**2:
             solvers.append("pot_sinkhorn")
         for solver in solvers:
@@ -267,8 +267,9 @@ def main():
         "(`bench_geomloss`). `auto_relative_blur` = `auto` with "
         "`relative_blur=0.05` (the blur stops at 5% of the current W2). `auto_source_cell` = "
         "`auto` with `source_cell=2` (the "
-        "dense source kept on 2 px cells at the final blur, each pixel moving with its "
-        "cell; the default of the Vertices and Centroids strategies in the loop).",
+        "source kept on 2 px cells at the final blur, each point moving with its "
+        "cell). `auto_loop` = both (`source_cell=2, relative_blur=0.05`): the settings the "
+        "Vertices and Centroids strategies pass to the auto solver in the loop.",
         "",
         "| problem | N | M | solver | seconds (wall) | CPU s | peak MiB | cost rel. err | grad cos "
         "| ref | ref seconds |",

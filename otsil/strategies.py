@@ -117,9 +117,9 @@ def _check_lift(lift: str) -> None:
         raise ValueError(f"lift must be one of {LIFT_MODES}, got {lift!r}")
 
 
-def _check_cell(cell: float) -> None:
+def _check_cell(cell: float, name: str = "source_cell", unit: str = " of pixels") -> None:
     if not (np.isfinite(cell) and cell >= 0):
-        raise ValueError(f"source_cell must be a non-negative number of pixels, got {cell!r}")
+        raise ValueError(f"{name} must be a non-negative number{unit}, got {cell!r}")
 
 
 def _sparse_blocks(blocks, rows_vertex, cols_sample, weight, shape) -> sp.spmatrix:
@@ -164,9 +164,12 @@ class Strategy:
 
     def solver_options(self, solver: str) -> dict:
         """Transport options this strategy adds for ``solver`` (the caller's override them):
-        ``source_cell`` for the auto solver where the strategy has that field."""
-        cell = getattr(self, "source_cell", 0.0)
-        return {"source_cell": cell} if solver == "auto" and cell else {}
+        ``source_cell`` and ``relative_blur`` for the auto solver where the strategy has
+        those fields."""
+        if solver != "auto":
+            return {}
+        fields = ("source_cell", "relative_blur")
+        return {k: getattr(self, k) for k in fields if getattr(self, k, 0.0)}
 
     def velocity(
         self,
@@ -275,16 +278,22 @@ class Vertices(Strategy):
         :class:`Centroids` (default 2 px; 0: solve on the samples). Measured on
         the vertices of Armadillo against Suzanne at 1024²: transport 0.26 s
         instead of 0.31 s, cost within 0.2% and smoothed-gradient cosine 0.9999.
+    relative_blur : float
+        The auto solver's ε-scaling stops once the blur is below this fraction
+        of the current W2 (:func:`otsil.multiscale.solve_multiscale`; 0: always
+        down to its ``blur``), as for :class:`Centroids`.
     """
 
     name: ClassVar[str] = "vertices"
     p: ClassVar[int] = 2
     lift: str = DEFAULT_LIFT
     source_cell: float = 2.0
+    relative_blur: float = 0.05
 
     def __post_init__(self):
         _check_lift(self.lift)
         _check_cell(self.source_cell)
+        _check_cell(self.relative_blur, "relative_blur", "")
 
     def sample(self, mesh: Mesh, camera: Camera) -> Samples:
         v = mesh.vertices
@@ -319,6 +328,15 @@ class Centroids(Strategy):
         themselves. Default 2: on Armadillo → Suzanne at 1024² (centroids, 100
         iterations) the same IoU to 1e-4 at every iteration checked, the same
         mesh quality, and the transport in 0.28 s instead of 0.51 s.
+    relative_blur : float
+        The auto solver's ε-scaling stops at the first blur below this fraction
+        of the current W2, never below its ``blur`` (0: always down to
+        ``blur``). While the mass travels far the velocity field needs no finer
+        blur (the entropic bias of the cost is about (σ/W)², 0.25% at 0.05).
+        Default 0.05: on Armadillo → Suzanne at 1024² (100 iterations) the IoU
+        at iterations 10/25/50/100 moved by at most 4e-4 for centroids and
+        vertices; on the 50k-point benchmark against a 1024² mask, 85 px away,
+        it takes the solve from 0.24 to 0.10 CPU s (cost +0.2%).
     """
 
     name: ClassVar[str] = "centroids"
@@ -326,12 +344,14 @@ class Centroids(Strategy):
     lift: str = DEFAULT_LIFT
     weights: Literal["uniform", "area"] = "uniform"
     source_cell: float = 2.0
+    relative_blur: float = 0.05
 
     def __post_init__(self):
         _check_lift(self.lift)
         if self.weights not in ("uniform", "area"):
             raise ValueError(f"weights must be 'uniform' or 'area', got {self.weights!r}")
         _check_cell(self.source_cell)
+        _check_cell(self.relative_blur, "relative_blur", "")
 
     def sample(self, mesh: Mesh, camera: Camera) -> Samples:
         v, f = mesh.vertices, mesh.faces

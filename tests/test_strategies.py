@@ -491,14 +491,14 @@ def test_pixels_p2_transports_the_same_samples_quadratically():
 
 
 @pytest.mark.parametrize("cls", [Vertices, Centroids])
-def test_point_strategies_bin_samples_only_for_the_auto_solver(cls, monkeypatch):
+def test_point_strategies_bin_samples_and_stop_the_blur_only_for_the_auto_solver(cls, monkeypatch):
     import importlib
 
     ot_mod = importlib.import_module("otsil.transport")  # ``otsil.transport`` is the function
     seen = []
 
     def spy(*args, **kwargs):
-        seen.append((kwargs.get("solver"), kwargs.get("source_cell")))
+        seen.append((kwargs.get("solver"), kwargs.get("source_cell"), kwargs.get("relative_blur")))
         return real(*args, **kwargs)
 
     real = ot_mod.transport
@@ -508,7 +508,15 @@ def test_point_strategies_bin_samples_only_for_the_auto_solver(cls, monkeypatch)
     target = rasterize(mesh, cam).mask
     cls().velocity(mesh, cam, target, solver="auto")
     cls().velocity(mesh, cam, target, solver="auto", source_cell=0.0)
+    cls(relative_blur=0.0).velocity(mesh, cam, target, solver="auto")
     cls(source_cell=1.0).velocity(mesh, cam, target, solver="exact")
-    assert seen == [("auto", 2.0), ("auto", 0.0), ("exact", None)]
+    assert seen == [
+        ("auto", 2.0, 0.05),
+        ("auto", 0.0, 0.05),
+        ("auto", 2.0, None),
+        ("exact", None, None),
+    ]
     with pytest.raises(ValueError, match="source_cell"):
         cls(source_cell=-1.0)
+    with pytest.raises(ValueError, match="relative_blur"):
+        cls(relative_blur=float("nan"))
