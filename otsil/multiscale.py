@@ -532,7 +532,12 @@ def solve_multiscale(
         the entropic bias of the cost relative to itself is about (σ/W)², so
         0.05 keeps it near 0.25% (measured +0.2% on shapes 85 px apart, where
         it halves the time), but each sample's barycentre is then blurred by
-        σ, coarser than ``blur``. The ε used is reported as ``epsilon``.
+        σ, coarser than ``blur``. The ε used is reported as ``epsilon``. With
+        a dense source, combine it with ``source_cell``: otherwise the source
+        is refined to its points from a coarse level, which can cost more than
+        the blur saves (pixels → pixels at 1024²: 0.55 s against 0.54 s, and
+        0.17 s with ``source_cell=2``). The Vertices and Centroids strategies
+        pass 0.05 with ``source_cell=2``.
     source_cell : float
         As ``target_cell`` for the source, default 0 (the source's points); at
         most the target's cell. For dense sources such as pixel sets. The
