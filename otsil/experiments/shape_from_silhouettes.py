@@ -60,8 +60,8 @@ _STRATEGY_OPTIONS = {"centroids": {"weights": "area"}, "pixels": {"resolution": 
 _SHAPE = (Stage(3, 30, 0.3, 2), Stage(4, 40, 0.1), Stage(5, 10, 0.03))
 #: The pixel stage carves the silhouette notches the centroid flow leaves webbed. Its λ
 #: was chosen on Spot from 8 views (Chamfer 0.01683, 0.01671, 0.01668 at λ = 4, 5, 5.5;
-#: 0.0169 at 6 after a 15-iteration third stage): a stiffer mesh does not carve, a
-#: softer one crumples.
+#: 0.0169 at 6 after a 15-iteration third stage; 0.0171 at 8, 0.0176 at 2 after the old
+#: 30-iteration one, where 4 gave 0.0170).
 _CARVE = (Stage(5, 30, 0.03, strategy="pixels", lambda_=5.5),)
 #: ``stages`` per model, coarse to fine, then ``carve`` for the rules in ``carve_rules``
 #: (the rows before carving are scored too); ``stages_by_k`` and ``carve_by_k`` override
