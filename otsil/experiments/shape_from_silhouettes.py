@@ -28,7 +28,7 @@ from otsil.io import atomic_path
 from otsil.mesh import normalize, subdivide
 from otsil.metrics import iou
 from otsil.morph import morph
-from otsil.multiview import ring_cameras, sphere_cameras
+from otsil.multiview import GROOVE_FILL, ring_cameras, sphere_cameras
 from otsil.raster import rasterize
 from otsil.visual_hull import chamfer_distance, surface_distance, visual_hull
 
@@ -41,7 +41,8 @@ class Stage:
     ``subdivisions`` (an icosphere at that level for the first stage), builds a
     new Large Steps integrator (``lambda_``, ``lr``) on it and runs
     ``iterations`` steps of ``strategy`` against the views' masks downsampled by
-    ``factor`` (evaluation is always at full resolution).
+    ``factor`` (evaluation is always at full resolution). ``fill`` is the rim
+    rule's groove-filling gain (``combine_options``).
     """
 
     subdivisions: int
@@ -50,6 +51,7 @@ class Stage:
     factor: int = 1
     strategy: str = "centroids"
     lambda_: float = 19.0
+    fill: float = GROOVE_FILL
 
 
 #: Options of each strategy a stage may name. Centroids: area-weighted masses, so
@@ -59,10 +61,10 @@ _STRATEGY_OPTIONS = {"centroids": {"weights": "area"}, "pixels": {"resolution": 
 #: The centroid stages find the shape: 642 → 2,562 → 10,242 vertices.
 _SHAPE = (Stage(3, 30, 0.3, 2), Stage(4, 40, 0.1), Stage(5, 10, 0.03))
 #: The pixel stage carves the silhouette notches the centroid flow leaves webbed. Its λ
-#: was chosen on Spot from 8 views (Chamfer 0.01683, 0.01671, 0.01668 at λ = 4, 5, 5.5;
-#: 0.0169 at 6 after a 15-iteration third stage; 0.0171 at 8, 0.0176 at 2 after the old
-#: 30-iteration one, where 4 gave 0.0170).
-_CARVE = (Stage(5, 30, 0.03, strategy="pixels", lambda_=5.5),)
+#: and groove-filling gain were chosen on Spot from 8 views (Chamfer 0.01683, 0.01671,
+#: 0.01671, 0.01668 at λ = 4, 5, 7, 5.5 with gain 1; 0.01640 and 0.01638 at gains 0.25
+#: and 0.5 with λ 5.5): filling at full gain also refills the notches being carved.
+_CARVE = (Stage(5, 30, 0.03, strategy="pixels", lambda_=5.5, fill=0.5),)
 #: ``stages`` per model, coarse to fine, then ``carve`` for the rules in ``carve_rules``
 #: (the rows before carving are scored too); ``stages_by_k`` and ``carve_by_k`` override
 #: them for some K; ``rules`` lists the K each combination rule runs at: the plain mean
@@ -116,7 +118,8 @@ def recover(views, stages, rule: str, strategy_options=None, mesh=None):
         r = morph(mesh, [downsample(c, m, st.factor) for c, m in views], normalize=False,
                   iterations=st.iterations, combine=rule, save=None, strategy=st.strategy,
                   strategy_options=(strategy_options or {}).get(st.strategy),
-                  integrator_options={"lr": st.lr, "lambda_": st.lambda_})  # fmt: skip
+                  integrator_options={"lr": st.lr, "lambda_": st.lambda_},
+                  combine_options={"fill": st.fill})  # fmt: skip
         mesh = r.mesh
     return r
 
