@@ -49,6 +49,7 @@ from otsil.raster import (
     rasterize_mask,
     rasterize_screen,
 )
+from otsil.remesh import RemeshOptions, image_edge_length, remesh, transfer
 from otsil.strategies import (
     STRATEGIES,
     Centroids,
@@ -94,6 +95,7 @@ __all__ = [
     "PixelsW1",
     "PixelsW2",
     "Raster",
+    "RemeshOptions",
     "STRATEGIES",
     "Samples",
     "Strategy",
@@ -117,6 +119,7 @@ __all__ = [
     "edges",
     "face_areas",
     "face_normals",
+    "image_edge_length",
     "image_velocity",
     "iou",
     "large_steps_matrix",
@@ -134,10 +137,12 @@ __all__ = [
     "mask_topology",
     "MaskTopology",
     "read_mask",
+    "remesh",
     "save_mesh",
     "shapes",
     "silhouette_loss_and_gradient",
     "subdivide",
+    "transfer",
     "transport",
     "transport_w1",
     "uniform_laplacian",

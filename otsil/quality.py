@@ -36,6 +36,8 @@ __all__ = [
     "intersecting_pairs",
     "count_self_intersections",
     "silhouette_jaggedness",
+    "small_face_share",
+    "min_angles",
 ]
 
 
@@ -184,6 +186,62 @@ def is_closed(faces: np.ndarray) -> bool:
     n = int(f.max()) + 1
     _, counts = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)
     return bool(np.all(counts == 2))
+
+
+# --------------------------------------------------------------------------- one mesh alone
+
+
+def small_face_share(mesh: Mesh, threshold: float = 0.1) -> float:
+    """Share of faces whose area is below ``threshold`` times the median face area.
+
+    The collapse measure for a mesh that does not share its faces with the
+    start (after remeshing, :func:`collapsed_share` does not apply).
+
+    Parameters
+    ----------
+    mesh : Mesh
+    threshold : float
+        Fraction of the median face area, in (0, 1).
+
+    Returns
+    -------
+    float in [0, 1]
+
+    Examples
+    --------
+    >>> from otsil import shapes
+    >>> small_face_share(shapes.sphere(2))
+    0.0
+    """
+    if not isinstance(mesh, Mesh):
+        raise TypeError(f"mesh must be an otsil.mesh.Mesh, got {type(mesh).__name__}")
+    if not 0 < threshold < 1:
+        raise ValueError(f"threshold must be in (0, 1), got {threshold}")
+    a = face_areas(mesh.vertices, mesh.faces)
+    return float(np.mean(a < threshold * np.median(a)))
+
+
+def min_angles(mesh: Mesh) -> np.ndarray:
+    """Smallest interior angle of every face, in degrees, shape (F,).
+
+    60 for an equilateral triangle, 0 for a degenerate one; its distribution
+    (e.g. percentiles 1, 5, 50) measures how well shaped the faces are.
+
+    Examples
+    --------
+    >>> from otsil.mesh import Mesh
+    >>> m = Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+    >>> min_angles(m).round(6).tolist()
+    [45.0]
+    """
+    if not isinstance(mesh, Mesh):
+        raise TypeError(f"mesh must be an otsil.mesh.Mesh, got {type(mesh).__name__}")
+    p = mesh.vertices[mesh.faces]  # (F, 3 corners, 3)
+    u = np.roll(p, -1, axis=1) - p  # corner k to corner k + 1
+    w = np.roll(p, 1, axis=1) - p  # corner k to corner k - 1
+    cross = np.linalg.norm(np.cross(u, w), axis=2)
+    dot = np.einsum("fkd,fkd->fk", u, w)
+    return np.degrees(np.arctan2(cross, dot)).min(axis=1)
 
 
 # --------------------------------------------------------------------------- self-intersections

@@ -1,0 +1,759 @@
+"""Isotropic remeshing to a target edge length, and carrying vertex data across.
+
+A morph that stretches a sphere into a leg or a finger ends with long, thin
+faces that cannot bend further; Nicolet et al. (Large Steps, §5) remesh at
+intervals with the isotropic scheme of Botsch and Kobbelt (2004), and
+Palfinger (2022) every step with a per-vertex target length. One iteration of
+that scheme is
+
+1. **split** every edge longer than ``split`` × its target at its midpoint;
+2. **collapse** every edge shorter than ``collapse`` × its target into its
+   midpoint, unless that would break the link condition (the mesh would stop
+   being manifold), flip a face or make an edge longer than the split bound;
+3. **flip** an edge when that brings its four vertices' valences closer to 6;
+4. **relax** each vertex towards the centroid of its neighbours within its
+   tangent plane, then **project** it back onto the input surface (closest
+   point), so the shape is kept and only the sampling changes.
+
+The target is a length in world units, a scalar or one value per input vertex
+(:func:`image_edge_length` gives one that projects to a few pixels); at any
+surface point it is the barycentric interpolation of the per-vertex values on
+the input mesh. The operations keep a closed mesh closed, manifold and
+consistently oriented, and keep its Euler characteristic (a split adds one
+vertex, three edges and two faces, a collapse removes as many, a flip changes
+none).
+
+The topological operations are compiled loops on a corner table: face ``f``
+owns the half-edges ``3f + k`` from corner ``k`` to corner ``k + 1`` (mod 3),
+and ``twin[h]`` is the opposite half-edge. :func:`transfer` carries
+per-vertex quantities (an optimiser's moments, a velocity) from a mesh to its
+remeshed copy by closest point and barycentric interpolation.
+
+References
+----------
+M. Botsch, L. Kobbelt, "A remeshing approach to multiresolution modeling",
+SGP 2004. B. Nicolet, A. Jacobson, W. Jakob, "Large steps in inverse
+rendering of geometry", SIGGRAPH Asia 2021. W. Palfinger, "Continuous
+remeshing for inverse rendering", CAVW 2022.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import igl
+import numpy as np
+import scipy.sparse as sp
+from numba import njit
+
+from otsil.camera import Camera
+from otsil.mesh import Mesh, face_normals
+
+__all__ = ["RemeshOptions", "remesh", "image_edge_length", "transfer"]
+
+
+@dataclass(frozen=True)
+class RemeshOptions:
+    """Settings of :func:`remesh`.
+
+    Attributes
+    ----------
+    iterations : int
+        Rounds of split, collapse, flip, relax and project.
+    split : float
+        An edge longer than ``split`` × its target is split (Botsch and
+        Kobbelt's 4/3).
+    collapse : float
+        An edge shorter than ``collapse`` × its target is collapsed (their 4/5).
+    relax : bool
+        Tangential relaxation after the flips (moves vertices within the
+        surface; off, only the topology changes).
+    project : bool
+        Project the vertices back onto the input surface after relaxing (off,
+        the relaxation's tangent steps alone: the surface slowly smooths).
+    """
+
+    iterations: int = 5
+    split: float = 4.0 / 3.0
+    collapse: float = 4.0 / 5.0
+    relax: bool = True
+    project: bool = True
+
+    def __post_init__(self) -> None:
+        if int(self.iterations) != self.iterations or self.iterations < 0:
+            raise ValueError(f"iterations must be a non-negative int, got {self.iterations!r}")
+        if not (0 < self.collapse < 1 < self.split):
+            raise ValueError(
+                f"need 0 < collapse < 1 < split, got collapse={self.collapse}, split={self.split}"
+            )
+
+
+# --------------------------------------------------------------------------- corner table
+
+
+def _half_edges(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """``twin`` of every half-edge ``3f + k``; raises unless closed, manifold and oriented."""
+    f = faces
+    src = f.ravel()
+    dst = f[:, [1, 2, 0]].ravel()
+    key = src * n_vertices + dst
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    if np.any(sk[1:] == sk[:-1]):
+        raise ValueError(
+            "the mesh has an edge used twice in the same direction: it is non-manifold or "
+            "not consistently oriented (fix with trimesh's repair.fix_winding)"
+        )
+    rev = dst * n_vertices + src
+    pos = np.searchsorted(sk, rev)
+    pos = np.minimum(pos, len(sk) - 1)
+    if not np.all(sk[pos] == rev):
+        raise ValueError(
+            "the mesh is not closed (an edge has one face) or not consistently oriented; "
+            "remeshing needs a closed, oriented, manifold triangle mesh"
+        )
+    return order[pos].astype(np.int64)
+
+
+@njit(cache=True, nogil=True)
+def _setup(faces, twin, n_vertices):
+    """One outgoing half-edge per vertex and valences; -1 if a vertex is not a single fan."""
+    n_he = 3 * len(faces)
+    out = np.full(n_vertices, -1, dtype=np.int64)
+    count = np.zeros(n_vertices, dtype=np.int64)
+    for h in range(n_he):
+        v = faces[h // 3, h % 3]
+        count[v] += 1
+        if out[v] < 0:
+            out[v] = h
+    for v in range(n_vertices):
+        if out[v] < 0:
+            continue
+        # walk the fan: the next outgoing half-edge is the twin of the previous' prev
+        h = out[v]
+        n = 0
+        while True:
+            n += 1
+            prev = 3 * (h // 3) + (h % 3 + 2) % 3
+            h = twin[prev]
+            if h == out[v] or n > count[v]:
+                break
+        if n != count[v]:
+            return out, count, v
+    return out, count, -1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _nxt(h):
+    return 3 * (h // 3) + (h % 3 + 1) % 3
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _prv(h):
+    return 3 * (h // 3) + (h % 3 + 2) % 3
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _org(F, h):
+    return F[h // 3, h % 3]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _dst(F, h):
+    return F[h // 3, (h % 3 + 1) % 3]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _dist(V, a, b):
+    d0 = V[a, 0] - V[b, 0]
+    d1 = V[a, 1] - V[b, 1]
+    d2 = V[a, 2] - V[b, 2]
+    return np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _dot(u, w):
+    return u[0] * w[0] + u[1] * w[1] + u[2] * w[2]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _normal(p, q, r):
+    """Unnormalised normal (twice the area) of the triangle p, q, r (3-vectors)."""
+    u0, u1, u2 = q[0] - p[0], q[1] - p[1], q[2] - p[2]
+    w0, w1, w2 = r[0] - p[0], r[1] - p[1], r[2] - p[2]
+    return np.array([u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0])
+
+
+@njit(cache=True, nogil=True)
+def _split(V, T, F, twin, out, val, alive_f, nv, nf, split):
+    """Split every edge longer than ``split`` × its target, repeatedly; returns (nv, nf, full)."""
+    cap_v = len(V)
+    cap_f = len(F)
+    changed = True
+    passes = 0
+    while changed and passes < 1000:
+        changed = False
+        passes += 1
+        h = 0
+        while h < 3 * nf:
+            t = twin[h]
+            f0 = h // 3
+            if not alive_f[f0] or h > t:
+                h += 1
+                continue
+            a = _org(F, h)
+            b = _dst(F, h)
+            length = _dist(V, a, b)
+            if length <= split * 0.5 * (T[a] + T[b]):
+                h += 1
+                continue
+            # longest-edge bisection (Rivara): split an edge only where it is the longest of
+            # both its faces, so no face degenerates; the others' turn comes in a later pass
+            c = _dst(F, _nxt(h))
+            d = _dst(F, _nxt(t))
+            if (
+                _dist(V, b, c) > length
+                or _dist(V, c, a) > length
+                or _dist(V, a, d) > length
+                or _dist(V, d, b) > length
+            ):
+                changed = True  # still to split, once its neighbours are
+                h += 1
+                continue
+            if nv + 1 > cap_v or nf + 2 > cap_f:
+                return nv, nf, True
+            f1 = t // 3
+            hn = _nxt(h)
+            tn = _nxt(t)
+            m = nv
+            nv += 1
+            for i in range(3):
+                V[m, i] = 0.5 * (V[a, i] + V[b, i])
+            T[m] = 0.5 * (T[a] + T[b])
+            g0 = nf
+            g1 = nf + 1
+            nf += 2
+            alive_f[g0] = True
+            alive_f[g1] = True
+            x_bc = twin[hn]
+            y_ad = twin[tn]
+            # f0 = (a, b, c) becomes (a, m, c); g0 = (m, b, c)
+            F[f0, (h % 3 + 1) % 3] = m
+            F[g0, 0] = m
+            F[g0, 1] = b
+            F[g0, 2] = c
+            # f1 = (b, a, d) becomes (b, m, d); g1 = (m, a, d)
+            F[f1, (t % 3 + 1) % 3] = m
+            F[g1, 0] = m
+            F[g1, 1] = a
+            F[g1, 2] = d
+            twin[3 * g0 + 1] = x_bc
+            twin[x_bc] = 3 * g0 + 1
+            twin[3 * g0 + 2] = hn
+            twin[hn] = 3 * g0 + 2
+            twin[3 * g1 + 1] = y_ad
+            twin[y_ad] = 3 * g1 + 1
+            twin[3 * g1 + 2] = tn
+            twin[tn] = 3 * g1 + 2
+            twin[h] = 3 * g1
+            twin[3 * g1] = h
+            twin[t] = 3 * g0
+            twin[3 * g0] = t
+            out[a] = h
+            out[b] = t
+            out[m] = 3 * g0
+            val[m] = 4
+            val[c] += 1
+            val[d] += 1
+            changed = True
+            h += 1
+    return nv, nf, False
+
+
+@njit(cache=True, nogil=True)
+def _ring(F, twin, out, v, buf):
+    """Outgoing half-edges of ``v`` into ``buf``; returns their number."""
+    h = out[v]
+    n = 0
+    while True:
+        buf[n] = h
+        n += 1
+        h = twin[_prv(h)]
+        if h == out[v] or n >= len(buf):
+            break
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _collapse_ok(V, T, F, twin, out, val, stamp, tick, buf_a, buf_b, h, p, split):
+    """Whether collapsing half-edge ``h`` into position ``p`` keeps the mesh valid."""
+    t = twin[h]
+    a = _org(F, h)
+    b = _dst(F, h)
+    c = _dst(F, _nxt(h))
+    d = _dst(F, _nxt(t))
+    if c == d or val[c] <= 3 or val[d] <= 3 or val[a] + val[b] - 4 < 3:
+        return False
+    na = _ring(F, twin, out, a, buf_a)
+    nb = _ring(F, twin, out, b, buf_b)
+    # link condition: a and b share exactly the neighbours c and d
+    for i in range(na):
+        stamp[_dst(F, buf_a[i])] = tick
+    common = 0
+    for i in range(nb):
+        if stamp[_dst(F, buf_b[i])] == tick:
+            common += 1
+    if common != 2:
+        return False
+    tp = 0.5 * (T[a] + T[b])
+    f0 = h // 3
+    f1 = t // 3
+    for side in range(2):
+        n = na if side == 0 else nb
+        for i in range(n):
+            g = buf_a[i] if side == 0 else buf_b[i]
+            fg = g // 3
+            if fg == f0 or fg == f1:
+                continue
+            # the face (v, x, y) with v moving to p
+            x = _dst(F, g)
+            y = _dst(F, _nxt(g))
+            v0 = V[_org(F, g)]
+            n_old = _normal(v0, V[x], V[y])
+            n_new = _normal(p, V[x], V[y])
+            dot = n_old[0] * n_new[0] + n_old[1] * n_new[1] + n_old[2] * n_new[2]
+            area2 = n_new[0] ** 2 + n_new[1] ** 2 + n_new[2] ** 2
+            old2 = n_old[0] ** 2 + n_old[1] ** 2 + n_old[2] ** 2
+            # no flipped face and no face turned by more than 60 degrees
+            if dot <= 0.5 * np.sqrt(area2 * old2) or area2 <= 1e-24:
+                return False
+            e0 = np.sqrt((p[0] - V[x, 0]) ** 2 + (p[1] - V[x, 1]) ** 2 + (p[2] - V[x, 2]) ** 2)
+            if e0 > split * 0.5 * (tp + T[x]):
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _collapse(V, T, F, twin, out, val, alive_f, alive_v, nv, nf, collapse, split):
+    """Collapse edges shorter than ``collapse`` × target into their midpoints."""
+    stamp = np.zeros(nv, dtype=np.int64)
+    tick = 0
+    maxval = 0
+    for v in range(nv):
+        maxval = max(maxval, val[v])
+    buf_a = np.empty(4 * maxval + 64, dtype=np.int64)
+    buf_b = np.empty(4 * maxval + 64, dtype=np.int64)
+    p = np.empty(3)
+    for h in range(3 * nf):
+        f0 = h // 3
+        if not alive_f[f0]:
+            continue
+        t = twin[h]
+        if h > t:
+            continue
+        a = _org(F, h)
+        b = _dst(F, h)
+        if _dist(V, a, b) >= collapse * 0.5 * (T[a] + T[b]):
+            continue
+        if val[a] + val[b] > len(buf_a) // 2:
+            continue  # an extreme valence: leave it
+        for i in range(3):
+            p[i] = 0.5 * (V[a, i] + V[b, i])
+        tick += 1
+        if not _collapse_ok(V, T, F, twin, out, val, stamp, tick, buf_a, buf_b, h, p, split):
+            continue
+        f1 = t // 3
+        hn = _nxt(h)
+        hp = _prv(h)
+        tn = _nxt(t)
+        tp = _prv(t)
+        c = _dst(F, hn)
+        d = _dst(F, tn)
+        na = _ring(F, twin, out, a, buf_a)
+        # every corner at a becomes b
+        for i in range(na):
+            g = buf_a[i]
+            F[g // 3, g % 3] = b
+        x1 = twin[hn]
+        x2 = twin[hp]
+        twin[x1] = x2
+        twin[x2] = x1
+        y1 = twin[tn]
+        y2 = twin[tp]
+        twin[y1] = y2
+        twin[y2] = y1
+        alive_f[f0] = False
+        alive_f[f1] = False
+        alive_v[a] = False
+        out[b] = x2
+        out[c] = x1
+        out[d] = y1
+        val[b] = val[a] + val[b] - 4
+        val[c] -= 1
+        val[d] -= 1
+        for i in range(3):
+            V[b, i] = p[i]
+        T[b] = 0.5 * (T[a] + T[b])
+
+
+@njit(cache=True, nogil=True)
+def _flip(V, F, twin, out, val, alive_f, nf):
+    """Flip edges where that brings the valences of their four vertices closer to 6."""
+    for h in range(3 * nf):
+        f0 = h // 3
+        if not alive_f[f0]:
+            continue
+        t = twin[h]
+        if h > t:
+            continue
+        hn = _nxt(h)
+        tn = _nxt(t)
+        a = _org(F, h)
+        b = _dst(F, h)
+        c = _dst(F, hn)
+        d = _dst(F, tn)
+        if c == d or val[a] <= 3 or val[b] <= 3:
+            continue
+        before = abs(val[a] - 6) + abs(val[b] - 6) + abs(val[c] - 6) + abs(val[d] - 6)
+        after = abs(val[a] - 7) + abs(val[b] - 7) + abs(val[c] - 5) + abs(val[d] - 5)
+        if after >= before:
+            continue
+        # c and d must not be neighbours already (the flip would duplicate an edge)
+        g = out[c]
+        adjacent = False
+        while True:
+            if _dst(F, g) == d:
+                adjacent = True
+                break
+            g = twin[_prv(g)]
+            if g == out[c]:
+                break
+        if adjacent:
+            continue
+        n0 = _normal(V[a], V[b], V[c])
+        n1 = _normal(V[b], V[a], V[d])
+        m0 = _normal(V[a], V[d], V[c])
+        m1 = _normal(V[d], V[b], V[c])
+        l_n0 = np.sqrt(_dot(n0, n0))
+        l_n1 = np.sqrt(_dot(n1, n1))
+        l_m0 = np.sqrt(_dot(m0, m0))
+        l_m1 = np.sqrt(_dot(m1, m1))
+        if l_m0 <= 1e-12 * (l_n0 + l_n1) or l_m1 <= 1e-12 * (l_n0 + l_n1):
+            continue
+        s = n0 / max(l_n0, 1e-300) + n1 / max(l_n1, 1e-300)
+        if _dot(m0, s) <= 0 or _dot(m1, s) <= 0:
+            continue
+        # no sharper crease than before, unless the new faces are within 60 degrees
+        cos_new = _dot(m0, m1) / (l_m0 * l_m1)
+        cos_old = _dot(n0, n1) / max(l_n0 * l_n1, 1e-300)
+        if cos_new < 0.5 and cos_new < cos_old:
+            continue
+        x_bc = twin[hn]
+        y_ad = twin[tn]
+        # f0 = (a, b, c) becomes (a, d, c); f1 = (b, a, d) becomes (b, c, d)
+        F[f0, (h % 3 + 1) % 3] = d
+        f1 = t // 3
+        F[f1, (t % 3 + 1) % 3] = c
+        twin[h] = y_ad
+        twin[y_ad] = h
+        twin[t] = x_bc
+        twin[x_bc] = t
+        twin[hn] = tn
+        twin[tn] = hn
+        out[a] = h
+        out[b] = t
+        out[c] = _prv(h)
+        out[d] = _prv(t)
+        val[a] -= 1
+        val[b] -= 1
+        val[c] += 1
+        val[d] += 1
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def _barycentric(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates (N, 3) of ``points`` in triangles ``tri`` (N, 3, 3)."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    v0, v1, v2 = b - a, c - a, points - a
+    d00 = np.einsum("ij,ij->i", v0, v0)
+    d01 = np.einsum("ij,ij->i", v0, v1)
+    d11 = np.einsum("ij,ij->i", v1, v1)
+    d20 = np.einsum("ij,ij->i", v2, v0)
+    d21 = np.einsum("ij,ij->i", v2, v1)
+    den = d00 * d11 - d01 * d01
+    ok = den > 1e-30 * np.maximum(d00 * d11, 1e-300)
+    safe = np.where(ok, den, 1.0)
+    w1 = np.where(ok, (d11 * d20 - d01 * d21) / safe, 0.0)
+    w2 = np.where(ok, (d00 * d21 - d01 * d20) / safe, 0.0)
+    w = np.column_stack([1.0 - w1 - w2, w1, w2])
+    # a degenerate face: the nearest of its corners
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        dist = np.linalg.norm(tri[bad] - points[bad, None, :], axis=2)
+        w[bad] = 0.0
+        w[bad, np.argmin(dist, axis=1)] = 1.0
+    return np.clip(w, 0.0, 1.0) / np.clip(w, 0.0, 1.0).sum(axis=1, keepdims=True)
+
+
+def _closest(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray):
+    """Closest points on the surface (vertices, faces): (points, face index, barycentrics)."""
+    _, idx, closest = igl.point_mesh_squared_distance(
+        np.ascontiguousarray(points, dtype=np.float64),
+        np.ascontiguousarray(vertices, dtype=np.float64),
+        np.ascontiguousarray(faces, dtype=np.int64),
+    )
+    idx = np.asarray(idx, dtype=np.int64)
+    return closest, idx, _barycentric(closest, vertices[faces[idx]])
+
+
+def _relax(v: np.ndarray, f: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Tangential relaxation: each vertex towards its neighbours' centroid, in its tangent plane.
+
+    The centroid weighs each neighbour by ``weight`` (the inverse squared
+    target), so vertices drift towards where the target asks for more of them.
+    """
+    n = len(v)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    adj = sp.csr_matrix((weight[e[:, 1]], (e[:, 0], e[:, 1])), shape=(n, n))
+    centroid = (adj @ v) / np.asarray(adj.sum(axis=1))
+    fn = face_normals(v, f, unit=False)
+    vn = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(vn, f[:, k], fn)
+    vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+    step = centroid - v
+    step -= np.einsum("ij,ij->i", step, vn)[:, None] * vn
+    return v + step
+
+
+def _unfolded(old: np.ndarray, new: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """``new`` with the vertices of every face that flipped or degenerated set back to ``old``."""
+    n_old = face_normals(old, f, unit=False)
+    new = new.copy()
+    for _ in range(20):
+        n_new = face_normals(new, f, unit=False)
+        dot = np.einsum("ij,ij->i", n_old, n_new)
+        scale = np.einsum("ij,ij->i", n_old, n_old)
+        bad = dot <= 0.1 * scale  # turned by more than ~84 degrees or shrunk to a tenth
+        if not bad.any():
+            break
+        idx = np.unique(f[bad])
+        new[idx] = old[idx]
+    return new
+
+
+def _targets(target_length, n_vertices: int) -> np.ndarray:
+    t = np.asarray(target_length, dtype=np.float64)
+    if t.ndim == 0:
+        t = np.full(n_vertices, float(t))
+    if t.shape != (n_vertices,):
+        raise ValueError(
+            f"target_length must be a scalar or one value per vertex ({n_vertices}), "
+            f"got shape {t.shape}"
+        )
+    if not np.all(np.isfinite(t)) or np.any(t <= 0):
+        raise ValueError("target_length must be finite and positive everywhere")
+    return t
+
+
+def remesh(mesh: Mesh, target_length, *, options: RemeshOptions = RemeshOptions()) -> Mesh:
+    """Isotropic remeshing of a closed, manifold, oriented triangle mesh (Botsch–Kobbelt).
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Closed (every edge has two faces), manifold (every vertex a single fan)
+        and consistently oriented.
+    target_length : float or array_like, shape (V,)
+        Desired edge length in world units: one value, or one per vertex of
+        ``mesh`` (interpolated barycentrically over the input surface and
+        averaged over an edge's two ends).
+    options : RemeshOptions
+
+    Returns
+    -------
+    Mesh
+        A new mesh on the input surface (its vertices lie on it when
+        ``options.project``), closed, manifold, with the input's orientation
+        and Euler characteristic, whose edges are mostly between ``collapse``
+        and ``split`` times their target. Same input, same output.
+
+    Raises
+    ------
+    ValueError
+        If the mesh is open, non-manifold or inconsistently oriented, or a
+        target is not positive and finite.
+    TypeError
+        If ``mesh`` is not an :class:`otsil.mesh.Mesh`.
+
+    Examples
+    --------
+    >>> from otsil import shapes
+    >>> m = remesh(shapes.sphere(2), 0.1)
+    >>> bool(m.n_faces > shapes.sphere(2).n_faces)
+    True
+    """
+    if not isinstance(mesh, Mesh):
+        raise TypeError(f"mesh must be an otsil.mesh.Mesh, got {type(mesh).__name__}")
+    v0 = mesh.vertices
+    f0 = mesh.faces
+    t0 = _targets(target_length, mesh.n_vertices)
+    used = np.zeros(mesh.n_vertices, dtype=bool)
+    used[f0.ravel()] = True
+    if not used.all():
+        raise ValueError(
+            f"{int((~used).sum())} vertices belong to no face; remove them before remeshing"
+        )
+    twin0 = _half_edges(f0, mesh.n_vertices)
+    _, _, bad = _setup(f0, twin0, mesh.n_vertices)
+    if bad >= 0:
+        raise ValueError(f"vertex {bad} is non-manifold (its faces form more than one fan)")
+
+    v = v0.copy()
+    f = f0.copy()
+    t = t0.copy()
+    for _ in range(int(options.iterations)):
+        v, f, t = _topology(v, f, t, options)
+        moved = _relax(v, f, 1.0 / t**2) if options.relax else v
+        if options.project:
+            moved, idx, w = _closest(moved, v0, f0)
+            t = np.einsum("ij,ij->i", w, t0[f0[idx]])
+        v = _unfolded(v, moved, f)
+    return Mesh(v, f)
+
+
+def _topology(v, f, t, options: RemeshOptions):
+    """One round of splits, collapses and flips; returns compact (vertices, faces, targets)."""
+    nv, nf = len(v), len(f)
+    twin = _half_edges(f, nv)
+    out, val, _ = _setup(f, twin, nv)
+    # room for the splits: an edge of length L gets about L / target pieces
+    lengths = np.linalg.norm(v[f] - v[f[:, [1, 2, 0]]], axis=2)
+    target = 0.5 * (t[f] + t[f[:, [1, 2, 0]]])
+    grow = int(np.sum(np.ceil((lengths / target) ** 2)))
+    while True:
+        cap_v = nv + grow + 16
+        cap_f = nf + 2 * grow + 32
+        V = np.zeros((cap_v, 3))
+        V[:nv] = v
+        T = np.ones(cap_v)
+        T[:nv] = t
+        F = np.zeros((cap_f, 3), dtype=np.int64)
+        F[:nf] = f
+        tw = np.zeros(3 * cap_f, dtype=np.int64)
+        tw[: 3 * nf] = twin
+        o = np.full(cap_v, -1, dtype=np.int64)
+        o[:nv] = out
+        va = np.zeros(cap_v, dtype=np.int64)
+        va[:nv] = val
+        alive_f = np.zeros(cap_f, dtype=bool)
+        alive_f[:nf] = True
+        n_v, n_f, full = _split(V, T, F, tw, o, va, alive_f, nv, nf, options.split)
+        if not full:
+            break
+        grow *= 2
+    alive_v = np.zeros(cap_v, dtype=bool)
+    alive_v[:n_v] = True
+    _collapse(V, T, F, tw, o, va, alive_f, alive_v, n_v, n_f, options.collapse, options.split)
+    _flip(V, F, tw, o, va, alive_f, n_f)
+    keep_v = np.flatnonzero(alive_v[:n_v])
+    new_index = np.full(n_v, -1, dtype=np.int64)
+    new_index[keep_v] = np.arange(len(keep_v))
+    faces = new_index[F[:n_f][alive_f[:n_f]]]
+    return V[keep_v], faces, T[keep_v]
+
+
+# --------------------------------------------------------------------------- image-space targets
+
+
+def image_edge_length(mesh: Mesh, camera: Camera, pixels: float) -> np.ndarray:
+    """Per-vertex world length that projects to about ``pixels`` pixels in ``camera``.
+
+    A segment of world length ℓ facing a perspective camera at depth Z spans
+    f ℓ / Z pixels (``otsil.camera``: ``u = f X / Z + cx``), so the length is
+    ``pixels · Z / f``; an orthographic camera's ``focal`` is pixels per world
+    unit, so it is ``pixels / f`` everywhere. Use it as the ``target_length``
+    of :func:`remesh` to refine where the projection needs detail.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    camera : otsil.camera.Camera
+    pixels : float
+        Desired projected edge length, positive.
+
+    Returns
+    -------
+    ndarray, shape (V,)
+
+    Raises
+    ------
+    ValueError
+        If ``pixels`` is not positive or a vertex lies behind a perspective camera.
+
+    Examples
+    --------
+    >>> from otsil import shapes
+    >>> cam = Camera.look_at((0, 0, 3), resolution=64, orthographic=True, extent=2.0)
+    >>> float(image_edge_length(shapes.sphere(1), cam, 4.0)[0])
+    0.125
+    """
+    if not isinstance(camera, Camera):
+        raise TypeError(f"camera must be an otsil.camera.Camera, got {type(camera).__name__}")
+    pixels = float(pixels)
+    if not (np.isfinite(pixels) and pixels > 0):
+        raise ValueError(f"pixels must be a positive number, got {pixels}")
+    if camera.orthographic:
+        return np.full(mesh.n_vertices, pixels / camera.focal)
+    depth = camera.to_camera(mesh.vertices)[:, 2]
+    if depth.min() <= camera.near:
+        raise ValueError(
+            f"{int(np.sum(depth <= camera.near))} vertices lie at or behind the camera; "
+            "a perspective length is defined only in front of it"
+        )
+    return pixels * depth / camera.focal
+
+
+# --------------------------------------------------------------------------- transfer
+
+
+def transfer(values, old_mesh: Mesh, new_mesh: Mesh) -> np.ndarray:
+    """Carry per-vertex values of ``old_mesh`` to the vertices of ``new_mesh``.
+
+    Each new vertex takes the barycentric interpolation of ``values`` at its
+    closest point on the old surface (libigl's AABB query), so a quantity
+    linear over each old face is reproduced exactly at new vertices that lie on
+    the old surface.
+
+    Parameters
+    ----------
+    values : array_like, shape (V_old,) or (V_old, ...)
+        One value (or row) per old vertex: an optimiser's moments, a velocity.
+    old_mesh, new_mesh : Mesh
+
+    Returns
+    -------
+    ndarray, shape (V_new,) or (V_new, ...), float64
+
+    Examples
+    --------
+    >>> from otsil import shapes
+    >>> old = shapes.sphere(1)
+    >>> new = remesh(old, 0.3)
+    >>> x = transfer(old.vertices[:, 0], old, new)
+    >>> bool(np.allclose(x, new.vertices[:, 0]))
+    True
+    """
+    if not isinstance(old_mesh, Mesh) or not isinstance(new_mesh, Mesh):
+        raise TypeError("old_mesh and new_mesh must be otsil.mesh.Mesh objects")
+    vals = np.asarray(values, dtype=np.float64)
+    if vals.ndim == 0 or vals.shape[0] != old_mesh.n_vertices:
+        raise ValueError(
+            f"values must have one row per old vertex ({old_mesh.n_vertices}), "
+            f"got shape {vals.shape}"
+        )
+    _, idx, w = _closest(new_mesh.vertices, old_mesh.vertices, old_mesh.faces)
+    corners = vals[old_mesh.faces[idx]]  # (V_new, 3, ...)
+    return np.einsum("ij,ij...->i...", w, corners)
