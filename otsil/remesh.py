@@ -68,6 +68,13 @@ class RemeshOptions:
     relax : bool
         Tangential relaxation after the flips (moves vertices within the
         surface; off, only the topology changes).
+    corner : float
+        A vertex whose angle deficit 2π − Σθ (the sum of its faces' angles
+        there) exceeds this many radians is a corner, such as a cone's tip or
+        a box's corner: relaxation leaves it in place and a collapse moves into
+        it rather than to the edge's midpoint, so sharp tips are not worn
+        down. The default, 0.4π, takes a box's corners (π/2) but not an
+        icosahedron's (π/3); ``inf`` turns it off.
     project : bool
         Project the vertices back onto the input surface after relaxing (off,
         the relaxation's tangent steps alone: the surface slowly smooths).
@@ -77,6 +84,7 @@ class RemeshOptions:
     split: float = 4.0 / 3.0
     collapse: float = 4.0 / 5.0
     relax: bool = True
+    corner: float = 0.4 * np.pi
     project: bool = True
 
     def __post_init__(self) -> None:
@@ -86,6 +94,8 @@ class RemeshOptions:
             raise ValueError(
                 f"need 0 < collapse < 1 < split, got collapse={self.collapse}, split={self.split}"
             )
+        if not self.corner > 0:
+            raise ValueError(f"corner must be a positive angle in radians, got {self.corner}")
 
 
 # --------------------------------------------------------------------------- corner table
@@ -185,7 +195,7 @@ def _normal(p, q, r):
 
 
 @njit(cache=True, nogil=True)
-def _split(V, T, F, twin, out, val, alive_f, nv, nf, split):
+def _split(V, T, P, F, twin, out, val, alive_f, nv, nf, split):
     """Split every edge longer than ``split`` × its target, repeatedly; returns (nv, nf, full)."""
     cap_v = len(V)
     cap_f = len(F)
@@ -230,6 +240,7 @@ def _split(V, T, F, twin, out, val, alive_f, nv, nf, split):
             for i in range(3):
                 V[m, i] = 0.5 * (V[a, i] + V[b, i])
             T[m] = 0.5 * (T[a] + T[b])
+            P[m] = False
             g0 = nf
             g1 = nf + 1
             nf += 2
@@ -324,8 +335,12 @@ def _collapse_ok(V, T, F, twin, out, val, stamp, tick, buf_a, buf_b, h, p, split
             dot = n_old[0] * n_new[0] + n_old[1] * n_new[1] + n_old[2] * n_new[2]
             area2 = n_new[0] ** 2 + n_new[1] ** 2 + n_new[2] ** 2
             old2 = n_old[0] ** 2 + n_old[1] ** 2 + n_old[2] ** 2
-            # no flipped face and no face turned by more than 60 degrees
-            if dot <= 0.5 * np.sqrt(area2 * old2) or area2 <= 1e-24:
+            if area2 <= 1e-12 * old2 or area2 <= 1e-30:
+                return False  # the face would degenerate
+            # no face flipped or turned by more than 60 degrees, unless it was degenerate
+            # already (then any orientation is better; it is what collapses are for)
+            ref = (T[x] + T[y]) * (T[x] + T[y])
+            if old2 > 1e-8 * ref * ref and dot <= 0.5 * np.sqrt(area2 * old2):
                 return False
             e0 = np.sqrt((p[0] - V[x, 0]) ** 2 + (p[1] - V[x, 1]) ** 2 + (p[2] - V[x, 2]) ** 2)
             if e0 > split * 0.5 * (tp + T[x]):
@@ -334,8 +349,12 @@ def _collapse_ok(V, T, F, twin, out, val, stamp, tick, buf_a, buf_b, h, p, split
 
 
 @njit(cache=True, nogil=True)
-def _collapse(V, T, F, twin, out, val, alive_f, alive_v, nv, nf, collapse, split):
-    """Collapse edges shorter than ``collapse`` × target into their midpoints."""
+def _collapse(V, T, P, F, twin, out, val, alive_f, alive_v, nv, nf, collapse, split):
+    """Collapse edges shorter than ``collapse`` × target into their midpoints.
+
+    An edge with one pinned end (``P``, a corner) collapses into that end; one
+    with two is left alone.
+    """
     stamp = np.zeros(nv, dtype=np.int64)
     tick = 0
     maxval = 0
@@ -344,21 +363,25 @@ def _collapse(V, T, F, twin, out, val, alive_f, alive_v, nv, nf, collapse, split
     buf_a = np.empty(4 * maxval + 64, dtype=np.int64)
     buf_b = np.empty(4 * maxval + 64, dtype=np.int64)
     p = np.empty(3)
-    for h in range(3 * nf):
-        f0 = h // 3
-        if not alive_f[f0]:
+    for e in range(3 * nf):
+        if not alive_f[e // 3] or e > twin[e]:
             continue
-        t = twin[h]
-        if h > t:
-            continue
+        h = e
         a = _org(F, h)
         b = _dst(F, h)
         if _dist(V, a, b) >= collapse * 0.5 * (T[a] + T[b]):
             continue
         if val[a] + val[b] > len(buf_a) // 2:
             continue  # an extreme valence: leave it
+        if P[a] and P[b]:
+            continue
+        if P[a]:  # remove b instead, keeping the corner a
+            h = twin[e]
+            a, b = b, a
+        t = twin[h]
+        f0 = h // 3
         for i in range(3):
-            p[i] = 0.5 * (V[a, i] + V[b, i])
+            p[i] = V[b, i] if P[b] else 0.5 * (V[a, i] + V[b, i])
         tick += 1
         if not _collapse_ok(V, T, F, twin, out, val, stamp, tick, buf_a, buf_b, h, p, split):
             continue
@@ -508,6 +531,15 @@ def _closest(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray):
     return closest, idx, _barycentric(closest, vertices[faces[idx]])
 
 
+def _angle_deficit(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """2π minus the sum of the face angles at each vertex (its discrete Gaussian curvature)."""
+    p = v[f]
+    u = np.roll(p, -1, axis=1) - p
+    w = np.roll(p, 1, axis=1) - p
+    angle = np.arctan2(np.linalg.norm(np.cross(u, w), axis=2), np.einsum("fkd,fkd->fk", u, w))
+    return 2 * np.pi - np.bincount(f.ravel(), weights=angle.ravel(), minlength=len(v))
+
+
 def _relax(v: np.ndarray, f: np.ndarray, weight: np.ndarray) -> np.ndarray:
     """Tangential relaxation: each vertex towards its neighbours' centroid, in its tangent plane.
 
@@ -615,8 +647,10 @@ def remesh(mesh: Mesh, target_length, *, options: RemeshOptions = RemeshOptions(
     f = f0.copy()
     t = t0.copy()
     for _ in range(int(options.iterations)):
-        v, f, t = _topology(v, f, t, options)
-        moved = _relax(v, f, 1.0 / t**2) if options.relax else v
+        pinned = _angle_deficit(v, f) > options.corner
+        v, f, t, pinned = _topology(v, f, t, pinned, options)
+        moved = _relax(v, f, 1.0 / t**2) if options.relax else v.copy()
+        moved[pinned] = v[pinned]
         if options.project:
             moved, idx, w = _closest(moved, v0, f0)
             t = np.einsum("ij,ij->i", w, t0[f0[idx]])
@@ -624,8 +658,8 @@ def remesh(mesh: Mesh, target_length, *, options: RemeshOptions = RemeshOptions(
     return Mesh(v, f)
 
 
-def _topology(v, f, t, options: RemeshOptions):
-    """One round of splits, collapses and flips; returns compact (vertices, faces, targets)."""
+def _topology(v, f, t, pinned, options: RemeshOptions):
+    """One round of splits, collapses and flips: compact (vertices, faces, targets, pins)."""
     nv, nf = len(v), len(f)
     twin = _half_edges(f, nv)
     out, val, _ = _setup(f, twin, nv)
@@ -640,6 +674,8 @@ def _topology(v, f, t, options: RemeshOptions):
         V[:nv] = v
         T = np.ones(cap_v)
         T[:nv] = t
+        P = np.zeros(cap_v, dtype=bool)
+        P[:nv] = pinned
         F = np.zeros((cap_f, 3), dtype=np.int64)
         F[:nf] = f
         tw = np.zeros(3 * cap_f, dtype=np.int64)
@@ -650,19 +686,19 @@ def _topology(v, f, t, options: RemeshOptions):
         va[:nv] = val
         alive_f = np.zeros(cap_f, dtype=bool)
         alive_f[:nf] = True
-        n_v, n_f, full = _split(V, T, F, tw, o, va, alive_f, nv, nf, options.split)
+        n_v, n_f, full = _split(V, T, P, F, tw, o, va, alive_f, nv, nf, options.split)
         if not full:
             break
         grow *= 2
     alive_v = np.zeros(cap_v, dtype=bool)
     alive_v[:n_v] = True
-    _collapse(V, T, F, tw, o, va, alive_f, alive_v, n_v, n_f, options.collapse, options.split)
+    _collapse(V, T, P, F, tw, o, va, alive_f, alive_v, n_v, n_f, options.collapse, options.split)
     _flip(V, F, tw, o, va, alive_f, n_f)
     keep_v = np.flatnonzero(alive_v[:n_v])
     new_index = np.full(n_v, -1, dtype=np.int64)
     new_index[keep_v] = np.arange(len(keep_v))
     faces = new_index[F[:n_f][alive_f[:n_f]]]
-    return V[keep_v], faces, T[keep_v]
+    return V[keep_v], faces, T[keep_v], P[keep_v]
 
 
 # --------------------------------------------------------------------------- image-space targets

@@ -163,8 +163,8 @@ def _check_remeshed(m, r, target_at, gap_bound):
 def test_remesh_keeps_a_closed_oriented_manifold_near_the_surface(m, n_faces):
     t = _scalar_target(m, n_faces)
     r = remesh(m, t)
-    # vertices lie on the input; faces cut its corners (a box's) by less than a target
-    _check_remeshed(m, r, lambda p: np.full(len(p), t), gap_bound=t)
+    # vertices lie on the input, corners are kept: faces cut its edges by under a target
+    _check_remeshed(m, r, lambda p: np.full(len(p), t), gap_bound=0.75 * t)
 
 
 @settings(max_examples=6, deadline=None, derandomize=True)
@@ -177,7 +177,7 @@ def test_remesh_follows_a_per_vertex_target(m, n_faces, grade):
         return t * (1 + grade * np.clip((p[:, 0] - lo) / (hi - lo), 0, 1))
 
     r = remesh(m, target_at(m.vertices))
-    _check_remeshed(m, r, target_at, gap_bound=t * (1 + grade))
+    _check_remeshed(m, r, target_at, gap_bound=0.75 * t * (1 + grade))
 
 
 def test_remesh_refines_and_coarsens_a_sphere_to_the_target():
@@ -204,6 +204,32 @@ def test_remesh_splits_the_long_faces_of_a_stretched_sphere():
     assert np.percentile(after, 99) < 2 * t
     assert np.percentile(min_angles(r), 5) > 25  # and the new ones are well shaped
     assert np.percentile(min_angles(m), 5) < 10
+
+
+def test_remesh_repairs_a_spike_and_a_collapsed_face():
+    # what a morph leaves: a vertex pulled far out (long slivers) and one pushed onto its
+    # neighbour (faces of almost zero area)
+    s = shapes.sphere(3)
+    v = s.vertices.copy()
+    v[0] *= 4.0
+    ring = s.faces[np.any(s.faces == 5, axis=1)].ravel()
+    v[5] = v[ring[ring != 5][0]] + 1e-9
+    m = Mesh(v, s.faces)
+    assert face_areas(m.vertices, m.faces).min() < 1e-9
+    t = 0.1
+    r = remesh(m, t)
+    _check_remeshed(m, r, lambda p: np.full(len(p), t), gap_bound=0.75 * t)  # the tip is kept
+    assert np.percentile(min_angles(r), 5) > 30  # but for the needle's tip, well shaped
+
+
+def test_remesh_keeps_a_box_corners_unless_told_not_to():
+    m = shapes.box((2.0, 1.0, 0.5), subdivisions=1)
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-0.5, 0.5) for z in (-0.25, 0.25)])
+    assert np.all(cKDTree(m.vertices).query(corners)[0] < 1e-12)  # the box's own layout
+    kept = remesh(m, 0.1)
+    assert np.all(cKDTree(kept.vertices).query(corners)[0] < 1e-12)
+    worn = remesh(m, 0.1, options=RemeshOptions(corner=np.inf))
+    assert np.any(cKDTree(worn.vertices).query(corners)[0] > 1e-3)
 
 
 def test_remesh_is_deterministic():
@@ -255,6 +281,8 @@ def test_remesh_rejects_bad_input():
         remesh(two, 0.2)
     with pytest.raises(ValueError, match="collapse < 1 < split"):
         RemeshOptions(collapse=1.2)
+    with pytest.raises(ValueError, match="corner"):
+        RemeshOptions(corner=0.0)
 
 
 # --------------------------------------------------------------------------- image-space targets
