@@ -21,6 +21,7 @@ that is not installed is listed as such).
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -159,14 +160,14 @@ def run(repeats: int) -> tuple[list[dict], list[str]]:
         c = time.process_time() - c0
         notes.append(
             f"{size} faces: subdivide x{levels} gives {s.n_faces} faces in {c:.3f} CPU s "
-            f"({c / base:.2f}x otsil.remesh); its longest edge stays "
+            f"({c / base:.2f}x otsil.remesh); its longest edge is "
             f"{np.linalg.norm(np.diff(s.vertices[edges(s.faces)], axis=1), axis=2).max() / t:.1f}"
             " target lengths"
         )
     return rows, notes
 
 
-def table(rows: list[dict], notes: list[str], repeats: int) -> str:
+def table(rows: list[dict], notes: list[str], repeats: int, load: float) -> str:
     cols = [
         "size",
         "remesher",
@@ -194,8 +195,10 @@ def table(rows: list[dict], notes: list[str], repeats: int) -> str:
         "",
         f"Input: `shapes.sphere(4)` scaled (3, 1, 0.6), 5120 faces; target length for the asked "
         f"face count, {ITERATIONS} iterations each; median of {repeats} interleaved repeats; "
-        "CPU seconds count every thread. *max dist / t*: largest distance of an output vertex "
-        "from the input surface, in target lengths. Written by `benchmarks/bench_remesh.py`.",
+        f"CPU seconds count every thread; load average {load:.1f} at the start (a shared "
+        "machine: compare the ratios, not the seconds). *max dist / t*: largest distance of an "
+        "output vertex from the input surface, in target lengths. Written by "
+        "`benchmarks/bench_remesh.py`.",
         "",
         "| " + " | ".join(head.get(c, c) for c in cols) + " |",
         "|" + "---|" * len(cols),
@@ -220,8 +223,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args()
+    load = os.getloadavg()[0]
     rows, notes = run(args.repeats)
-    body = table(rows, notes, args.repeats)
+    body = table(rows, notes, args.repeats, load)
     print(body)
     if not args.no_write:
         from _results import write_section

@@ -37,6 +37,7 @@ __all__ = [
     "count_self_intersections",
     "silhouette_jaggedness",
     "small_face_share",
+    "corner_angles",
     "min_angles",
 ]
 
@@ -221,6 +222,18 @@ def small_face_share(mesh: Mesh, threshold: float = 0.1) -> float:
     return float(np.mean(a < threshold * np.median(a)))
 
 
+def corner_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Interior angle of every face at each of its corners, in radians, shape (F, 3).
+
+    Column k is the angle at vertex ``faces[:, k]``; a row sums to π.
+    """
+    p = np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
+    u = np.roll(p, -1, axis=1) - p  # corner k to corner k + 1
+    w = np.roll(p, 1, axis=1) - p  # corner k to corner k - 1
+    cross = np.linalg.norm(np.cross(u, w), axis=2)
+    return np.arctan2(cross, np.einsum("fkd,fkd->fk", u, w))
+
+
 def min_angles(mesh: Mesh) -> np.ndarray:
     """Smallest interior angle of every face, in degrees, shape (F,).
 
@@ -236,12 +249,7 @@ def min_angles(mesh: Mesh) -> np.ndarray:
     """
     if not isinstance(mesh, Mesh):
         raise TypeError(f"mesh must be an otsil.mesh.Mesh, got {type(mesh).__name__}")
-    p = mesh.vertices[mesh.faces]  # (F, 3 corners, 3)
-    u = np.roll(p, -1, axis=1) - p  # corner k to corner k + 1
-    w = np.roll(p, 1, axis=1) - p  # corner k to corner k - 1
-    cross = np.linalg.norm(np.cross(u, w), axis=2)
-    dot = np.einsum("fkd,fkd->fk", u, w)
-    return np.degrees(np.arctan2(cross, dot)).min(axis=1)
+    return np.degrees(corner_angles(mesh.vertices, mesh.faces).min(axis=1))
 
 
 # --------------------------------------------------------------------------- self-intersections

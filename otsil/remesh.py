@@ -48,6 +48,7 @@ from numba import njit
 
 from otsil.camera import Camera
 from otsil.mesh import Mesh, face_normals
+from otsil.quality import corner_angles
 
 __all__ = ["RemeshOptions", "remesh", "image_edge_length", "transfer"]
 
@@ -164,6 +165,13 @@ def _prv(h):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _link(twin, x, y):
+    """Make half-edges x and y each other's twin."""
+    twin[x] = y
+    twin[y] = x
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _org(F, h):
     return F[h // 3, h % 3]
 
@@ -258,18 +266,12 @@ def _split(V, T, P, F, twin, out, val, alive_f, nv, nf, split):
             F[g1, 0] = m
             F[g1, 1] = a
             F[g1, 2] = d
-            twin[3 * g0 + 1] = x_bc
-            twin[x_bc] = 3 * g0 + 1
-            twin[3 * g0 + 2] = hn
-            twin[hn] = 3 * g0 + 2
-            twin[3 * g1 + 1] = y_ad
-            twin[y_ad] = 3 * g1 + 1
-            twin[3 * g1 + 2] = tn
-            twin[tn] = 3 * g1 + 2
-            twin[h] = 3 * g1
-            twin[3 * g1] = h
-            twin[t] = 3 * g0
-            twin[3 * g0] = t
+            _link(twin, 3 * g0 + 1, x_bc)
+            _link(twin, 3 * g0 + 2, hn)
+            _link(twin, 3 * g1 + 1, y_ad)
+            _link(twin, 3 * g1 + 2, tn)
+            _link(twin, h, 3 * g1)
+            _link(twin, t, 3 * g0)
             out[a] = h
             out[b] = t
             out[m] = 3 * g0
@@ -399,12 +401,10 @@ def _collapse(V, T, P, F, twin, out, val, alive_f, alive_v, nv, nf, collapse, sp
             F[g // 3, g % 3] = b
         x1 = twin[hn]
         x2 = twin[hp]
-        twin[x1] = x2
-        twin[x2] = x1
+        _link(twin, x1, x2)
         y1 = twin[tn]
         y2 = twin[tp]
-        twin[y1] = y2
-        twin[y2] = y1
+        _link(twin, y1, y2)
         alive_f[f0] = False
         alive_f[f1] = False
         alive_v[a] = False
@@ -477,12 +477,9 @@ def _flip(V, F, twin, out, val, alive_f, nf):
         F[f0, (h % 3 + 1) % 3] = d
         f1 = t // 3
         F[f1, (t % 3 + 1) % 3] = c
-        twin[h] = y_ad
-        twin[y_ad] = h
-        twin[t] = x_bc
-        twin[x_bc] = t
-        twin[hn] = tn
-        twin[tn] = hn
+        _link(twin, h, y_ad)
+        _link(twin, t, x_bc)
+        _link(twin, hn, tn)
         out[a] = h
         out[b] = t
         out[c] = _prv(h)
@@ -533,10 +530,7 @@ def _closest(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray):
 
 def _angle_deficit(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     """2π minus the sum of the face angles at each vertex (its discrete Gaussian curvature)."""
-    p = v[f]
-    u = np.roll(p, -1, axis=1) - p
-    w = np.roll(p, 1, axis=1) - p
-    angle = np.arctan2(np.linalg.norm(np.cross(u, w), axis=2), np.einsum("fkd,fkd->fk", u, w))
+    angle = corner_angles(v, f)
     return 2 * np.pi - np.bincount(f.ravel(), weights=angle.ravel(), minlength=len(v))
 
 
@@ -551,9 +545,9 @@ def _relax(v: np.ndarray, f: np.ndarray, weight: np.ndarray) -> np.ndarray:
     adj = sp.csr_matrix((weight[e[:, 1]], (e[:, 0], e[:, 1])), shape=(n, n))
     centroid = (adj @ v) / np.asarray(adj.sum(axis=1))
     fn = face_normals(v, f, unit=False)
-    vn = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(vn, f[:, k], fn)
+    vn = np.column_stack(
+        [np.bincount(f.ravel(), weights=np.repeat(fn[:, i], 3), minlength=n) for i in range(3)]
+    )
     vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
     step = centroid - v
     step -= np.einsum("ij,ij->i", step, vn)[:, None] * vn

@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 from otsil import shapes
 from otsil.camera import Camera
 from otsil.mesh import Mesh, face_areas, face_normals
-from otsil.quality import min_angles, small_face_share
+from otsil.quality import corner_angles, min_angles, small_face_share
 from otsil.remesh import RemeshOptions, image_edge_length, remesh, transfer
 
 # --------------------------------------------------------------------------- independent checks
@@ -372,7 +372,7 @@ def test_transfer_rejects_bad_input():
 # --------------------------------------------------------------------------- quality measures
 
 
-def test_min_angles_against_the_law_of_cosines():
+def test_corner_and_min_angles_against_the_law_of_cosines():
     rng = np.random.default_rng(0)
     v = rng.normal(size=(30, 3))
     f = rng.permutation(30).reshape(10, 3)
@@ -392,8 +392,8 @@ def test_min_angles_against_the_law_of_cosines():
             )
         )
     )
+    assert np.allclose(np.degrees(corner_angles(v, f)), angles, atol=1e-9)
     assert np.allclose(min_angles(m), angles.min(axis=1), atol=1e-9)
-    assert np.allclose(angles.sum(axis=1), 180.0)
 
 
 def test_small_face_share_counts_faces_below_a_tenth_of_the_median():
