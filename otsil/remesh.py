@@ -1,15 +1,16 @@
 """Isotropic remeshing to a target edge length, and carrying vertex data across.
 
 A morph that stretches a sphere into a leg or a finger ends with long, thin
-faces that cannot bend further; Nicolet et al. (Large Steps, §5) remesh at
+faces that cannot bend further; Nicolet et al. (Large Steps) remesh at
 intervals with the isotropic scheme of Botsch and Kobbelt (2004), and
 Palfinger (2022) every step with a per-vertex target length. One iteration of
 that scheme is
 
 1. **split** every edge longer than ``split`` × its target at its midpoint;
 2. **collapse** every edge shorter than ``collapse`` × its target into its
-   midpoint, unless that would break the link condition (the mesh would stop
-   being manifold), flip a face or make an edge longer than the split bound;
+   midpoint (into its end, if that is a corner: see ``RemeshOptions.corner``),
+   unless that would break the link condition (the mesh would stop being
+   manifold), flip a face or make an edge longer than the split bound;
 3. **flip** an edge when that brings its four vertices' valences closer to 6;
 4. **relax** each vertex towards the centroid of its neighbours within its
    tangent plane, then **project** it back onto the input surface (closest
@@ -631,6 +632,12 @@ def remesh(mesh: Mesh, target_length, *, options: RemeshOptions = RemeshOptions(
     if not used.all():
         raise ValueError(
             f"{int((~used).sum())} vertices belong to no face; remove them before remeshing"
+        )
+    repeated = (f0[:, 0] == f0[:, 1]) | (f0[:, 1] == f0[:, 2]) | (f0[:, 2] == f0[:, 0])
+    if repeated.any():
+        raise ValueError(
+            f"{int(repeated.sum())} faces repeat a vertex (first: face "
+            f"{int(np.argmax(repeated))}); remove them before remeshing"
         )
     twin0 = _half_edges(f0, mesh.n_vertices)
     _, _, bad = _setup(f0, twin0, mesh.n_vertices)

@@ -279,6 +279,10 @@ def test_remesh_rejects_bad_input():
     two = Mesh(v, np.vstack([m.faces, shift[m.faces]]))
     with pytest.raises(ValueError, match="non-manifold"):
         remesh(two, 0.2)
+    with pytest.raises(ValueError, match="repeat a vertex"):
+        remesh(Mesh(m.vertices, np.vstack([m.faces, [[0, 0, 1]]])), 0.2)
+    with pytest.raises(ValueError, match="belong to no face"):
+        remesh(Mesh(np.vstack([m.vertices, [[5.0, 0, 0]]]), m.faces), 0.2)
     with pytest.raises(ValueError, match="collapse < 1 < split"):
         RemeshOptions(collapse=1.2)
     with pytest.raises(ValueError, match="corner"):
