@@ -155,34 +155,34 @@ def _setup(faces, twin, n_vertices):
     return out, count, -1
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _nxt(h):
     return 3 * (h // 3) + (h % 3 + 1) % 3
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _prv(h):
     return 3 * (h // 3) + (h % 3 + 2) % 3
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _link(twin, x, y):
     """Make half-edges x and y each other's twin."""
     twin[x] = y
     twin[y] = x
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _org(F, h):
     return F[h // 3, h % 3]
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _dst(F, h):
     return F[h // 3, (h % 3 + 1) % 3]
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _dist(V, a, b):
     d0 = V[a, 0] - V[b, 0]
     d1 = V[a, 1] - V[b, 1]
@@ -190,12 +190,12 @@ def _dist(V, a, b):
     return np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _dot(u, w):
     return u[0] * w[0] + u[1] * w[1] + u[2] * w[2]
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _normal(p, q, r):
     """Unnormalised normal (twice the area) of the triangle p, q, r (3-vectors)."""
     u0, u1, u2 = q[0] - p[0], q[1] - p[1], q[2] - p[2]
