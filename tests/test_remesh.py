@@ -16,6 +16,7 @@ from otsil import shapes
 from otsil.camera import Camera
 from otsil.mesh import Mesh, face_areas, face_normals
 from otsil.quality import corner_angles, min_angles, small_face_share
+from otsil.raster import rasterize_mask
 from otsil.remesh import RemeshOptions, image_edge_length, remesh, transfer
 
 # --------------------------------------------------------------------------- independent checks
@@ -328,6 +329,17 @@ def test_remesh_to_an_image_target_is_finer_near_the_camera():
     z = cam.to_camera(r.vertices)[:, 2][e].mean(axis=1)
     near, far = length[z < np.percentile(z, 20)], length[z > np.percentile(z, 80)]
     assert np.median(far) > 1.3 * np.median(near)
+
+
+def test_remesh_to_a_few_pixels_keeps_the_silhouette():
+    s = shapes.sphere(3)
+    turn = np.array([[0.8, -0.6, 0], [0.6, 0.8, 0], [0, 0, 1]])
+    m = Mesh((s.vertices * [1.0, 0.3, 0.5]) @ turn.T, s.faces)
+    cam = Camera.default(256)
+    r = remesh(m, image_edge_length(m, cam, 4.0))
+    before, after = rasterize_mask(m, cam), rasterize_mask(r, cam)
+    # only pixels along the outline may change: chords of 4 px cut the rim by a fraction of one
+    assert np.sum(before != after) < 0.01 * before.sum()
 
 
 # --------------------------------------------------------------------------- transfer
