@@ -105,14 +105,43 @@ def cmd_morph(args: argparse.Namespace) -> int:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    from otsil.experiments import run_experiment
+    from otsil.executor import open_executor, require_distributed
+    from otsil.experiments import run_experiment, sweeps
 
     out = Path(args.out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.force:
         raise ValueError(f"output folder {out} exists and is not empty; pass --force or pick --out")
-    run_experiment(args.name, out, quick=args.quick)
+    spread = args.workers is not None or args.scheduler is not None
+    if spread and args.name not in sweeps():
+        raise ValueError(f"{args.name} runs one morph at a time; --workers and --scheduler "
+                         f"apply to {', '.join(sweeps())}")  # fmt: skip
+    try:
+        if spread:
+            require_distributed()
+    except ImportError as err:  # no dask: say how to install it
+        raise ValueError(str(err)) from None
+    with open_executor(args.workers, args.scheduler) as ex:
+        run_experiment(args.name, out, quick=args.quick, executor=ex if spread else None)
     print(f"{args.name}: outputs in {out}")
     return 0
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    from otsil import batch
+    from otsil.executor import require_distributed
+
+    try:
+        require_distributed()
+    except ImportError as err:
+        raise ValueError(str(err)) from None
+    jobs = batch.read_jobs(args.jobs)  # a bad table is refused before a cluster starts
+    say = None if args.quiet else lambda line: print(line, flush=True)
+    records = batch.run(jobs, args.out, workers=args.workers, scheduler=args.scheduler,
+                        force=args.force, max_jobs=args.max_jobs, progress=say)  # fmt: skip
+    counts = {s: sum(r["status"] == s for r in records) for s in ("done", "failed", "pending")}
+    print(f"{counts['done']} done, {counts['failed']} failed, {counts['pending']} pending; "
+          f"summary in {Path(args.out) / 'summary.csv'}")  # fmt: skip
+    return 1 if counts["failed"] else 0
 
 
 def _numbers(text: str, count: tuple[int, ...], what: str) -> list[float]:
@@ -320,7 +349,48 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--quick", action="store_true", help="a reduced version (about a minute)")
     p.add_argument("--force", action="store_true", help="write into an existing output folder")
+    p.add_argument(
+        "--workers",
+        type=_positive_int,
+        help="run the experiment's independent morphs on a local Dask cluster of N processes "
+        "(same results as the serial run; needs otsil[batch])",
+    )
+    p.add_argument(
+        "--scheduler", metavar="ADDRESS", help="or on the Dask cluster at tcp://HOST:PORT"
+    )
     p.set_defaults(run=cmd_experiment)
+
+    p = sub.add_parser(
+        "batch",
+        help="run a table of morph jobs on a Dask cluster, resumably",
+        description="Run the morph jobs of JOBS (CSV or JSON; columns name, source, target or "
+        "views, strategy, integrator, options as a JSON object, iterations, resolution) on "
+        "Dask: each job writes otsil morph's outputs into OUT/NAME/, and OUT/summary.csv is "
+        "updated as jobs finish. A rerun skips the jobs already complete. With --scheduler, "
+        "the workers must have otsil installed and see JOBS' inputs and --out at the same "
+        "paths (a shared file system). Needs otsil[batch].",
+    )
+    p.add_argument("jobs", help="the job table (.csv or .json)")
+    p.add_argument("--out", required=True, help="the batch folder (shared with the workers)")
+    p.add_argument(
+        "--workers",
+        type=_positive_int,
+        help="worker processes of the local cluster (default: one per core)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="an existing Dask cluster (tcp://HOST:8786) instead of a local one",
+    )
+    p.add_argument("--force", action="store_true", help="redo every job, even complete ones")
+    p.add_argument(
+        "--max-jobs",
+        type=_positive_int,
+        metavar="K",
+        help="run at most K of the jobs still to do (in table order); a rerun does the rest",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(run=cmd_batch)
 
     p = sub.add_parser("edit-mask", help="edit a silhouette image: rotate a region or warp points")
     p.add_argument("input", help="the silhouette to edit (PNG, e.g. from otsil render)")

@@ -20,10 +20,12 @@ at its 256² default.
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
+from otsil.executor import run_all
 from otsil.experiments._common import (
     load_mesh_pair,
     machine,
@@ -44,8 +46,11 @@ QUICK = dict(resolution=96, iterations=4, max_faces=3_000, save=(0, 2, 4), check
              jaggedness_sigma=2.0)  # fmt: skip
 
 
-def run(out, quick: bool = False) -> dict:
-    """Run the six morphs; write the table, IoU plot, filmstrips and a final-mesh grid."""
+def run(out, quick: bool = False, executor=None) -> dict:
+    """Run the six morphs; write the table, IoU plot, filmstrips and a final-mesh grid.
+
+    ``executor`` (:mod:`otsil.executor`) runs the six morphs; None: here, in turn.
+    """
     from otsil.camera import Camera
     from otsil.raster import rasterize
 
@@ -57,19 +62,23 @@ def run(out, quick: bool = False) -> dict:
     target_mask = rasterize(target, camera).mask
     sigma = cfg["jaggedness_sigma"]
     rows, runs = [], []
-    for integrator, name in INTEGRATORS.items():
-        for strategy in STRATEGIES:
-            r = run_morph(source, target_mask, strategy, label=f"{strategy}, {name}",
-                          integrator=integrator, iterations=cfg["iterations"],
-                          resolution=cfg["resolution"], camera=camera, normalize=False,
-                          save=cfg["save"], strategy_options=_options(strategy))  # fmt: skip
-            runs.append(r)
-            row = {"strategy": strategy, "integrator": integrator}
-            row.update(summary_row(r, checkpoints=cfg["checkpoints"], thresholds=(0.8, 0.9)))
-            final = rasterize(r.result.mesh, camera).mask
-            row["jaggedness"] = silhouette_jaggedness(final, sigma)
-            row["target_jaggedness"] = silhouette_jaggedness(target_mask, sigma)
-            rows.append(row)
+    grid = [(integrator, name, strategy) for integrator, name in INTEGRATORS.items()
+            for strategy in STRATEGIES]  # fmt: skip
+    done = run_all(executor, [
+        partial(run_morph, source, target_mask, strategy, label=f"{strategy}, {name}",
+                integrator=integrator, iterations=cfg["iterations"],
+                resolution=cfg["resolution"], camera=camera, normalize=False,
+                save=cfg["save"], strategy_options=_options(strategy))
+        for integrator, name, strategy in grid
+    ])  # fmt: skip
+    for (integrator, _, strategy), r in zip(grid, done, strict=True):
+        runs.append(r)
+        row = {"strategy": strategy, "integrator": integrator}
+        row.update(summary_row(r, checkpoints=cfg["checkpoints"], thresholds=(0.8, 0.9)))
+        final = rasterize(r.result.mesh, camera).mask
+        row["jaggedness"] = silhouette_jaggedness(final, sigma)
+        row["target_jaggedness"] = silhouette_jaggedness(target_mask, sigma)
+        rows.append(row)
     extra = {"config": {**cfg, "source": "igea", "target": "lucy",
                         "n_source_faces": source.n_faces},
              "machine": machine(),

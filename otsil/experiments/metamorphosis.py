@@ -31,10 +31,12 @@ lower 5th-percentile edge ratio and more self-intersections for diffrast.
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
+from otsil.executor import run_all
 from otsil.experiments._common import (
     CHECKPOINTS,
     THRESHOLDS,
@@ -99,15 +101,19 @@ def region_collapse(run: Run, threshold: float = 0.1) -> dict[str, float]:
     }
 
 
-def run(out, quick: bool = False) -> dict:
-    """Run the experiment into ``out``; returns ``{"rows": [...], "quality": [...]}``."""
+def run(out, quick: bool = False, executor=None) -> dict:
+    """Run the experiment into ``out``; returns ``{"rows": [...], "quality": [...]}``.
+
+    ``executor`` (:mod:`otsil.executor`) runs the methods' morphs; None: here, in turn.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = QUICK if quick else FULL
     source, target = load_mesh_pair(cfg["source"], cfg["target"], cfg["max_faces"])
     checkpoints = tuple(k for k in CHECKPOINTS if k <= cfg["iterations"])
-    runs = [
-        run_morph(
+    runs = run_all(executor, [
+        partial(
+            run_morph,
             source,
             target,
             m,
@@ -117,7 +123,7 @@ def run(out, quick: bool = False) -> dict:
             normalize=False,
         )  # fmt: skip
         for m in cfg["methods"]
-    ]
+    ])  # fmt: skip
     rows = [{**summary_row(r, checkpoints, THRESHOLDS), **region_collapse(r)} for r in runs]
     over_time = [q for r in runs for q in quality_at(r)]
     write_table(rows, out, "metamorphosis",

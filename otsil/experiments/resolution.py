@@ -21,8 +21,10 @@ iteration), ``resolution.csv`` / ``.json`` (one row per run).
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
+from otsil.executor import run_all
 from otsil.experiments._common import (
     THRESHOLDS,
     Run,
@@ -48,18 +50,22 @@ QUICK = dict(source="armadillo", target="suzanne", resolution=128, iterations=15
 LEVEL_NAMES = {0: "base", 1: "1x tessellated", 2: "2x tessellated"}
 
 
-def run(out, quick: bool = False) -> dict:
-    """Run the experiment into ``out``; returns ``{"rows": [...]}``."""
+def run(out, quick: bool = False, executor=None) -> dict:
+    """Run the experiment into ``out``; returns ``{"rows": [...]}``.
+
+    ``executor`` (:mod:`otsil.executor`) runs the nine morphs; None: here, in turn.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = QUICK if quick else FULL
     common = dict(iterations=cfg["iterations"], resolution=cfg["resolution"], save=None,
                   normalize=False)  # fmt: skip
     full, target = load_mesh_pair(cfg["source"], cfg["target"], cfg.get("pixel_max_faces"))
-    groups: dict[str, list[Run]] = {"pixels-w1": []}
+    tasks: dict[str, list[partial]] = {"pixels-w1": []}
     for r in cfg["pixel_resolutions"]:
-        groups["pixels-w1"].append(
-            run_morph(
+        tasks["pixels-w1"].append(
+            partial(
+                run_morph,
                 full,
                 target,
                 "pixels-w1",
@@ -73,11 +79,13 @@ def run(out, quick: bool = False) -> dict:
     for level in range(1, max(cfg["levels"]) + 1):
         meshes[level] = subdivide(meshes[level - 1])
     for strategy in cfg["geometry"]:
-        groups[strategy] = [
-            run_morph(meshes[lv], target, strategy,
-                      label=f"{strategy} {LEVEL_NAMES[lv]} ({meshes[lv].n_vertices} v)", **common)
+        tasks[strategy] = [
+            partial(run_morph, meshes[lv], target, strategy,
+                    label=f"{strategy} {LEVEL_NAMES[lv]} ({meshes[lv].n_vertices} v)", **common)
             for lv in cfg["levels"]
         ]  # fmt: skip
+    done = iter(run_all(executor, [t for group in tasks.values() for t in group]))
+    groups: dict[str, list[Run]] = {g: [next(done) for _ in group] for g, group in tasks.items()}
     rows = []
     for group, runs in groups.items():
         for r in runs:

@@ -19,11 +19,13 @@ from __future__ import annotations
 import json
 import time
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from otsil import data, shapes
+from otsil.executor import run_all
 from otsil.io import atomic_path
 from otsil.mesh import normalize, subdivide
 from otsil.metrics import iou
@@ -124,11 +126,16 @@ def recover(views, stages, rule: str, strategy_options=None, mesh=None):
     return r
 
 
-def run(out, quick: bool = False) -> dict:
+def run(out, quick: bool = False, executor=None) -> dict:
+    """Run the experiment into ``out``; returns ``{"rows": [...], "seconds", "cpu_seconds"}``.
+
+    ``executor`` (:mod:`otsil.executor`) runs the cells (a model, a K, the hull or
+    one rule); None: here, in turn. The totals are this process's.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = QUICK if quick else FULL
-    rows, meshes = [], {}
+    rows, meshes, tasks = [], {}, []
     start, start_cpu = time.perf_counter(), time.process_time()
     for model in cfg["models"]:
         truth = normalize(data.load(model))
@@ -136,35 +143,16 @@ def run(out, quick: bool = False) -> dict:
         for k in cfg["ks"]:
             cams = sphere_cameras(k, resolution=cfg["resolution"])
             views = [(c, rasterize(truth, c).mask) for c in cams]
-            t, c = time.perf_counter(), time.process_time()
-            hull = visual_hull(views, resolution=cfg["hull_resolution"])
-            rows.append(_row(model, k, "visual hull", hull, truth, test_cams,
-                             time.perf_counter() - t, cpu=time.process_time() - c))  # fmt: skip
-            meshes[(model, k, "visual hull")] = hull
-            _report(rows[-1])
+            tasks.append(partial(_hull_cell, model, k, views, truth, test_cams, cfg))
             stages = cfg["stages_by_k"].get(model, {}).get(k, cfg["stages"][model])
             carve = cfg["carve_by_k"].get(model, {}).get(k, cfg["carve"][model])
             for rule in [r for r, ks in cfg["rules"].items() if k in ks]:
-                carved = rule in cfg["carve_rules"] and len(carve) > 0
-                t, c = time.perf_counter(), time.process_time()
-                r = recover(views, stages, rule, cfg["strategy_options"])
-                seconds, cpu = time.perf_counter() - t, time.process_time() - c
-                label = f"otsil ({rule}, before carving)" if carved else f"otsil ({rule})"
-                rows.append(_row(model, k, label, r.mesh, truth, test_cams, seconds,
-                                 train_iou=r.iou[-1], cpu=cpu))  # fmt: skip
-                meshes[(model, k, label)] = r.mesh
-                _report(rows[-1])
-                if not carved:
-                    continue
-                t, c = time.perf_counter(), time.process_time()
-                r = recover(views, carve, rule, cfg["strategy_options"], mesh=r.mesh)
-                seconds += time.perf_counter() - t
-                cpu += time.process_time() - c
-                label = f"otsil ({rule})"
-                rows.append(_row(model, k, label, r.mesh, truth, test_cams, seconds,
-                                 train_iou=r.iou[-1], cpu=cpu))  # fmt: skip
-                meshes[(model, k, label)] = r.mesh
-                _report(rows[-1])
+                tasks.append(partial(_otsil_cell, model, k, rule, views, truth, test_cams,
+                                     stages, carve, cfg))  # fmt: skip
+    for cell in run_all(executor, tasks):
+        for row, mesh in cell:
+            rows.append(row)
+            meshes[(row["model"], row["views"], row["method"])] = mesh
     totals = {
         "seconds": time.perf_counter() - start,
         "cpu_seconds": time.process_time() - start_cpu,
@@ -177,6 +165,39 @@ def run(out, quick: bool = False) -> dict:
     _plot(rows, out / "held_out_iou.png")
     _figure(meshes, cfg, out / "recovered.png")
     return {"rows": rows, **totals}
+
+
+def _hull_cell(model, k, views, truth, test_cams, cfg) -> list[tuple[dict, object]]:
+    """The visual hull's row and mesh for one model and K."""
+    t, c = time.perf_counter(), time.process_time()
+    hull = visual_hull(views, resolution=cfg["hull_resolution"])
+    row = _row(model, k, "visual hull", hull, truth, test_cams, time.perf_counter() - t,
+               cpu=time.process_time() - c)  # fmt: skip
+    _report(row)
+    return [(row, hull)]
+
+
+def _otsil_cell(model, k, rule, views, truth, test_cams, stages, carve, cfg):
+    """otsil's rows and meshes for one model, K and rule: before carving (if it carves), after."""
+    cells = []
+    carved = rule in cfg["carve_rules"] and len(carve) > 0
+    t, c = time.perf_counter(), time.process_time()
+    r = recover(views, stages, rule, cfg["strategy_options"])
+    seconds, cpu = time.perf_counter() - t, time.process_time() - c
+    label = f"otsil ({rule}, before carving)" if carved else f"otsil ({rule})"
+    cells.append((_row(model, k, label, r.mesh, truth, test_cams, seconds,
+                       train_iou=r.iou[-1], cpu=cpu), r.mesh))  # fmt: skip
+    _report(cells[-1][0])
+    if not carved:
+        return cells
+    t, c = time.perf_counter(), time.process_time()
+    r = recover(views, carve, rule, cfg["strategy_options"], mesh=r.mesh)
+    seconds += time.perf_counter() - t
+    cpu += time.process_time() - c
+    cells.append((_row(model, k, f"otsil ({rule})", r.mesh, truth, test_cams, seconds,
+                       train_iou=r.iou[-1], cpu=cpu), r.mesh))  # fmt: skip
+    _report(cells[-1][0])
+    return cells
 
 
 def _report(row) -> None:
