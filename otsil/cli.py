@@ -352,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--workers",
         type=_positive_int,
+        metavar="N",
         help="run the experiment's independent morphs on a local Dask cluster of N processes "
         "(same results as the serial run; needs otsil[batch])",
     )
@@ -375,6 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--workers",
         type=_positive_int,
+        metavar="N",
         help="worker processes of the local cluster (default: one per core)",
     )
     p.add_argument(

@@ -13,6 +13,7 @@ import pytest
 
 from otsil import batch, cli
 from otsil.executor import SerialExecutor, open_executor, run_all
+from otsil.experiments import sweeps
 from otsil.experiments._common import run_morph
 
 pytest.importorskip("distributed", reason="otsil[batch] (dask.distributed) is not installed")
@@ -195,8 +196,9 @@ def test_tables_in_csv_and_json_give_the_same_jobs_with_paths_next_to_the_table(
     rows = [{"name": "a", "source": "sphere", "target": "mask.png", "options": '{"save": 1}'}]
     csv_jobs = batch.read_jobs(write_table(tmp_path / "t", rows))
     (tmp_path / "t" / "jobs.json").write_text(
-        json.dumps({"jobs": [{**rows[0], "options": {"save": 1}, "iterations": 3,
-                              "resolution": 64}]})  # fmt: skip
+        json.dumps(
+            {"jobs": [{**rows[0], "options": {"save": 1}, "iterations": 3, "resolution": 64}]}
+        )  # fmt: skip
     )
     assert batch.read_jobs(tmp_path / "t" / "jobs.json") == csv_jobs
     (job,) = csv_jobs
@@ -205,6 +207,17 @@ def test_tables_in_csv_and_json_give_the_same_jobs_with_paths_next_to_the_table(
     assert (job.strategy, job.integrator, job.iterations, job.options) == (
         "centroids", "largesteps", 3, {"save": 1}
     )  # fmt: skip
+
+
+def test_executor_choices_are_checked(tmp_path, capsys):
+    with pytest.raises(ValueError, match="not both"), open_executor(2, "tcp://127.0.0.1:1"):
+        pass
+    with pytest.raises(ValueError, match="at least 1"), open_executor(0):
+        pass
+    argv = ["experiment", "animation", "--workers", "2", "--out", str(tmp_path / "a")]
+    assert cli.main(argv) == 2  # refused before a cluster starts
+    assert "runs one morph at a time" in capsys.readouterr().err
+    assert sweeps() == ["integrators", "metamorphosis", "resolution", "shape-from-silhouettes"]
 
 
 def test_an_unrelated_non_empty_folder_is_refused(tmp_path):
