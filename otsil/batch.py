@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import json
 import math
 import re
@@ -160,8 +161,8 @@ def read_jobs(path: str | Path) -> list[Job]:
     except (OSError, UnicodeDecodeError) as err:
         raise ValueError(f"cannot read job table {path}: {err}") from None
     if suffix == ".csv":
-        reader = csv.DictReader(text.splitlines())
-        _check_columns(reader.fieldnames or [], str(path))
+        reader = csv.DictReader(io.StringIO(text, newline=""))  # quoted cells may span lines
+        _check_columns(reader.fieldnames or [], f"{path}, header")
         rows: list = list(reader)
         if any(None in row for row in rows):  # more cells than the header has columns
             bad = next(i for i, row in enumerate(rows, 1) if None in row)

@@ -201,6 +201,9 @@ def test_tables_in_csv_and_json_give_the_same_jobs_with_paths_next_to_the_table(
         )  # fmt: skip
     )
     assert batch.read_jobs(tmp_path / "t" / "jobs.json") == csv_jobs
+    (tmp_path / "t" / "bad.csv").write_text("name,source,target,iters\na,sphere,blob,3\n")
+    with pytest.raises(ValueError, match="bad.csv, header: unknown column.s. 'iters'; the col"):
+        batch.read_jobs(tmp_path / "t" / "bad.csv")
     (job,) = csv_jobs
     assert job.source == "sphere"  # a registry name stays a name
     assert job.target == str((tmp_path / "t" / "mask.png").resolve())
