@@ -108,9 +108,15 @@ class DaskExecutor:
     def slots(self) -> int:
         return max(1, sum(self.client.nthreads().values()))
 
+    def _submit(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list:
+        # the inputs go to the workers on their own (scatter), not inside the task graph: an
+        # experiment's meshes and masks would make a graph of many MiB, which Dask warns about
+        data = self.client.scatter(list(items), hash=False)
+        return self.client.map(fn, data, pure=False)
+
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
         """The results in input order; the first error (by input order) is raised."""
-        futures = self.client.map(fn, list(items), pure=False)
+        futures = self._submit(fn, items)
         try:
             return self.client.gather(futures)
         finally:
@@ -120,7 +126,7 @@ class DaskExecutor:
         """``(index, result, error)`` in completion order; a lost worker is an error too."""
         from distributed import as_completed
 
-        futures = self.client.map(fn, list(items), pure=False)
+        futures = self._submit(fn, items)
         index = {f.key: i for i, f in enumerate(futures)}
         try:
             for future in as_completed(futures):

@@ -134,10 +134,17 @@ def test_run_all_on_the_cluster_equals_the_serial_sweep(cluster):
     # what the experiments do with --workers: the same Run, whichever process made it
     tasks = [partial(run_morph, "sphere", "blob", s, iterations=2, resolution=48, save=None,
                      quality=False, verbose=False) for s in ("centroids", "pixels-w1")]  # fmt: skip
-    here, there = run_all(None, tasks), run_all(cluster, tasks)
+    here = run_all(None, tasks)
+    # --scheduler: a client of an existing cluster (this module's, on loopback)
+    with open_executor(scheduler=cluster.client.scheduler.address) as remote:
+        assert remote.slots == 2
+        there = run_all(remote, tasks)
     for a, b in zip(here, there, strict=True):
         assert a.label == b.label and np.array_equal(a.result.iou, b.result.iou)
         assert np.array_equal(a.result.mesh.vertices, b.result.mesh.vertices)
+    assert cluster.map(abs, [-1, 2]) == [1, 2]  # the cluster outlives the client that left
+    # inputs of many MiB (an experiment's meshes and masks) go without Dask's large-graph warning
+    assert cluster.map(len, [np.zeros(800_000)] * 2) == [800_000] * 2
 
 
 def test_without_dask_batch_says_how_to_install_it(tmp_path, monkeypatch, capsys):
