@@ -54,8 +54,8 @@ paper builds on. (With an image loss the gradient is not zero there: the
 rendered boundary still pulls inwards, towards an empty image.) Only the
 triangle at the pixel centre is examined, so when faces are a pixel wide or
 less the one at a boundary pixel's centre seldom owns the contour edge, and
-that boundary pixel gets no gradient: on the 100k-face Armadillo at 1024²
-about one boundary pair in seven blends (``benchmarks/bench_diffrast.py``).
+that boundary pixel gets no gradient (how often, on a fine mesh:
+``benchmarks/bench_diffrast.py``).
 """
 
 from __future__ import annotations
@@ -67,14 +67,13 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 
 from otsil.camera import Camera
+from otsil.estimator import Target, VelocityEstimate, register
 from otsil.mesh import Mesh
 from otsil.raster import Raster, rasterize_screen, screen_input
-from otsil.strategies import Strategy, Target, VelocityEstimate
 
 __all__ = [
     "AAContext",
     "DiffRast",
-    "ImageLoss",
     "LOSSES",
     "antialias",
     "antialias_backward",
@@ -492,31 +491,13 @@ def _loss_and_gradient(mesh, camera, target, loss, opposite, clock=None):
     return value, grad, image, ctx
 
 
-@dataclass(frozen=True, eq=False)
-class ImageLoss:
-    """The baseline's stand-in for a transport result (the loop reads ``state``).
-
-    Attributes
-    ----------
-    loss : float
-    image : ndarray, shape (H, W)
-        The antialiased silhouette.
-    context : AAContext
-    state : None
-        Nothing warm-starts the next iteration.
-    """
-
-    loss: float
-    image: np.ndarray
-    context: AAContext
-    state: None = None
-
-
+@register
 @dataclass(frozen=True)
-class DiffRast(Strategy):
+class DiffRast:
     """Differentiable-rasterization baseline: velocity ``= −∂loss/∂vertices`` (paper §4.1).
 
-    The loss is the L2 (or L1) distance between the nvdiffrast-style
+    A :class:`otsil.estimator.VelocityEstimator` (not a transport strategy):
+    the loss is the L2 (or L1) distance between the nvdiffrast-style
     antialiased silhouette (:func:`antialias`) and the target mask. Used by
     :func:`otsil.morph` with ``strategy="diffrast"`` and the same integrators
     as the transport strategies.
@@ -531,19 +512,18 @@ class DiffRast(Strategy):
     number of blended pixel pairs, ``n_targets`` the target's pixel count;
     ``seconds["sample"]`` is rasterization and antialiasing,
     ``["transport"]`` the loss and its image-space gradient, ``["lift"]`` the
-    chain rule through the camera. The velocity is the true negative
-    gradient (no pseudo-inverse lift); ``solver`` and ``warm_start`` are ignored.
+    chain rule through the camera; ``transport``, ``samples`` and
+    ``warm_start`` are None. The velocity is the true negative gradient (no
+    pseudo-inverse lift); ``solver`` and ``warm_start`` are ignored.
     """
 
     name: ClassVar[str] = "diffrast"
+    summary: ClassVar[str] = "differentiable-rasterization baseline, no transport"
     loss: Literal["l2", "l1"] = "l2"
 
     def __post_init__(self):
         if self.loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
-
-    def sample(self, mesh: Mesh, camera: Camera):
-        raise TypeError("the diffrast baseline has no samples; call velocity()")
 
     def velocity(
         self,
@@ -565,14 +545,13 @@ class DiffRast(Strategy):
             raise ValueError("the diffrast baseline needs a target mask, not (points, masses)")
         mask = _check_target(mask, camera)
         seconds: dict[str, float] = {}
-        value, grad, image, ctx = _loss_and_gradient(mesh, camera, mask, self.loss, None, seconds)
+        value, grad, _, ctx = _loss_and_gradient(mesh, camera, mask, self.loss, None, seconds)
         return VelocityEstimate(
             velocity=-grad,
             cost=value,
             n_samples=ctx.n_pairs,
             n_targets=int(np.count_nonzero(mask)),
             seconds=seconds,
-            transport=ImageLoss(value, image, ctx),
         )
 
 

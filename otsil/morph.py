@@ -273,7 +273,7 @@ def morph(
             if not np.all(np.isfinite(x)):
                 stopped, message = "nan", f"NaN or infinite velocity at iteration {it}"
                 break
-            mesh, states = mesh.with_vertices(x), [e.transport.state for e in ests]
+            mesh, states = mesh.with_vertices(x), [e.warm_start for e in ests]
             scores = _scores(mesh, views, topology)
             secs = {
                 **_sum_seconds(ests),

@@ -26,7 +26,8 @@ Two lifts, one switch (``lift=``), the choice kept in
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -34,10 +35,17 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator, aslinearoperator
 
 from otsil.camera import DEFAULT_LIFT, LIFT_MODES, Camera, backprojection_matrices
+from otsil.diffrast import DiffRast
+from otsil.estimator import STRATEGIES, Target, VelocityEstimate, VelocityEstimator, register
 from otsil.mesh import Mesh
 
 __all__ = [
+    "DiffRast",
+    "PixelSamples",
     "Samples",
+    "VelocityEstimator",
+    "register",
+    "strategy_help",
     "Strategy",
     "Vertices",
     "Centroids",
@@ -67,8 +75,10 @@ class Samples:
         Non-negative, summing to one.
     p : int
         Cost exponent the strategy transports with.
-    lift : scipy.sparse matrix or LinearOperator, shape (3V, 2N)
-        Lifting operator 𝔏 (see the module docstring).
+    lift : scipy.sparse matrix or LinearOperator, shape (3V, 2N), or None
+        Lifting operator 𝔏 (see the module docstring); None when it depends on
+        the velocities and is built by :meth:`Strategy.lift_velocity`
+        (``Pixels(average="moving")``).
     lift_mode : str
         ``"pinv"`` or ``"transpose"``.
     """
@@ -82,34 +92,6 @@ class Samples:
     @property
     def n(self) -> int:
         return len(self.positions)
-
-
-@dataclass(frozen=True, eq=False)
-class VelocityEstimate:
-    """One view's velocity estimate (Eq. 7) and what it cost.
-
-    Attributes
-    ----------
-    velocity : ndarray, shape (V, 3)
-        Descent direction for the vertices (minus a gradient, up to the lift).
-    cost : float
-        Transport cost W_p^p between source samples and target.
-    n_samples, n_targets : int
-        Sizes of the two distributions.
-    seconds : dict
-        Wall time of the stages ``sample``, ``transport``, ``lift``.
-    transport : TransportResult or None
-        The solve, whose ``state`` warm-starts the next one.
-    samples : Samples or None
-    """
-
-    velocity: np.ndarray
-    cost: float
-    n_samples: int
-    n_targets: int
-    seconds: dict[str, float]
-    transport: Any = None
-    samples: Samples | None = None
 
 
 def _check_lift(lift: str) -> None:
@@ -126,8 +108,8 @@ def _sparse_blocks(blocks, rows_vertex, cols_sample, weight, shape) -> sp.spmatr
     """Assemble 3×2 blocks ``weight[e] * blocks[e]`` at (vertex, sample) pairs.
 
     When every sample owns the same number g of consecutive entries (vertices:
-    g = 1, centroids: g = 3) the CSC arrays are laid out directly, which is
-    several times faster than a COO build on 10⁵ faces.
+    g = 1, centroids: g = 3) the CSC arrays are laid out directly instead of
+    through a COO build (``benchmarks/bench_strategies.py``).
     """
     vals = blocks * weight[:, None, None]
     n = shape[1] // 2
@@ -144,32 +126,71 @@ def _sparse_blocks(blocks, rows_vertex, cols_sample, weight, shape) -> sp.spmatr
 
 
 class Strategy:
-    """Base class: a way to sample the source mesh into a 2D distribution.
+    """Template of the transport strategies: prepare the target, sample, transport, lift.
 
-    Subclasses set ``name`` (the registry key) and ``p`` and implement
-    :meth:`sample`; defining the class registers it in :data:`STRATEGIES`.
+    :meth:`velocity` (Eq. 7 for one view) calls four hooks in turn, timing
+    the stages ``sample`` (:meth:`sample`), ``transport`` and ``lift``
+    (:meth:`lift_velocity`):
+
+    1. :meth:`prepare_target` — the target distribution T(I) the samples are
+       transported to (default: :meth:`Target.coerce`);
+    2. :meth:`sample` — the source distribution S(θ) and its lift 𝔏;
+    3. :func:`otsil.transport` from S(θ) to T(I) with exponent ``samples.p``,
+       the options of :meth:`transport_options` (the caller's override them)
+       and the plan when :attr:`needs_plan` is true;
+    4. :meth:`lift_velocity` — the vertex velocity ``𝔏 u`` from the per-sample
+       vectors ``u`` of :func:`image_velocity`.
+
+    A subclass sets ``name`` (the registry key; defining the class lists it in
+    :data:`STRATEGIES`), ``summary`` (for ``--help``) and ``p``, implements
+    :meth:`sample`, and overrides the other hooks as it needs.
+    ``TRANSPORT_OPTIONS`` declares which of its fields become transport
+    options, per solver: ``{solver: {field: option}}``; a field whose value
+    is 0 (or None) is not passed, so the solver's own default applies.
     """
 
     name: ClassVar[str] = ""
+    summary: ClassVar[str] = ""
     p: ClassVar[int] = 2
+    TRANSPORT_OPTIONS: ClassVar[Mapping[str, Mapping[str, str]]] = {}
     lift: str
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
         if cls.name:
-            STRATEGIES[cls.name] = cls
+            register(cls)
+
+    def prepare_target(self, target, camera: Camera) -> Target:
+        """Hook 1: the target distribution in ``camera``'s pixel units."""
+        return Target.coerce(target)
 
     def sample(self, mesh: Mesh, camera: Camera) -> Samples:
+        """Hook 2: the source distribution S(θ) and its lifting operator."""
         raise NotImplementedError
 
-    def solver_options(self, solver: str) -> dict:
-        """Transport options this strategy adds for ``solver`` (the caller's override them):
-        ``source_cell`` and ``relative_blur`` for the auto solver where the strategy has
-        those fields."""
-        if solver != "auto":
-            return {}
-        fields = ("source_cell", "relative_blur")
-        return {k: getattr(self, k) for k in fields if getattr(self, k, 0.0)}
+    def transport_options(self, solver: str) -> dict[str, Any]:
+        """Hook 3: the transport options this strategy passes to ``solver``.
+
+        Read from the declared ``TRANSPORT_OPTIONS[solver]`` (field → option);
+        fields set to 0 or None are left out.
+        """
+        declared = self.TRANSPORT_OPTIONS.get(solver, {})
+        return {option: getattr(self, f) for f, option in declared.items() if getattr(self, f)}
+
+    @property
+    def needs_plan(self) -> bool:
+        """Whether :meth:`lift_velocity` reads the transport plan (default: no, gradients only)."""
+        return False
+
+    def lift_velocity(
+        self, mesh: Mesh, samples: Samples, target: Target, result
+    ) -> tuple[np.ndarray, Samples]:
+        """Hook 4: the vertex velocity (V, 3) from the transport result, and the samples used.
+
+        The default lifts ``image_velocity(result.gradient)`` with ``samples.lift``.
+        """
+        u = image_velocity(result.gradient, samples.masses, samples.p, samples.lift_mode)
+        return np.asarray(samples.lift @ u.ravel()).reshape(-1, 3), samples
 
     def velocity(
         self,
@@ -181,40 +202,37 @@ class Strategy:
         warm_start=None,
         **transport_options,
     ) -> VelocityEstimate:
-        """Sample, transport to ``target``, lift: Eq. 7 for one view."""
+        """Sample, transport to ``target``, lift: Eq. 7 for one view (see the class docstring)."""
         from otsil.transport import transport
 
-        y, b = _target_distribution(target)
+        t = self.prepare_target(target, camera)
         t0 = time.perf_counter()
         samples = self.sample(mesh, camera)
         t1 = time.perf_counter()
         result = transport(
             samples.positions,
             samples.masses,
-            y,
-            b,
+            t.points,
+            t.masses,
             p=samples.p,
             solver=solver,
             warm_start=warm_start,
-            return_plan=False,  # the lift needs gradients only
-            **{**self.solver_options(solver), **transport_options},
+            return_plan=self.needs_plan,
+            **{**self.transport_options(solver), **transport_options},
         )
         t2 = time.perf_counter()
-        u = image_velocity(result.gradient, samples.masses, samples.p, samples.lift_mode)
-        velocity = np.asarray(samples.lift @ u.ravel()).reshape(-1, 3)
+        velocity, samples = self.lift_velocity(mesh, samples, t, result)
         t3 = time.perf_counter()
         return VelocityEstimate(
             velocity=velocity,
             cost=result.cost,
             n_samples=samples.n,
-            n_targets=len(y),
+            n_targets=len(t.points),
             seconds={"sample": t1 - t0, "transport": t2 - t1, "lift": t3 - t2},
             transport=result,
             samples=samples,
+            warm_start=result.state,
         )
-
-
-STRATEGIES: dict[str, type[Strategy]] = {}
 
 
 def image_velocity(gradient: np.ndarray, masses: np.ndarray, p: int, lift: str) -> np.ndarray:
@@ -231,35 +249,9 @@ def image_velocity(gradient: np.ndarray, masses: np.ndarray, p: int, lift: str) 
     return -g * scale[:, None]
 
 
-@dataclass(frozen=True, eq=False)
-class Target:
-    """A target silhouette: its mask (when known) and its distribution T(I) (Eq. 8)."""
-
-    points: np.ndarray
-    masses: np.ndarray
-    mask: np.ndarray | None = None
-
-    @classmethod
-    def from_mask(cls, mask) -> Target:
-        from otsil.distribution import mask_to_points
-
-        points, masses = mask_to_points(mask)
-        return cls(points, masses, np.asarray(mask, dtype=bool))
-
-    @classmethod
-    def coerce(cls, target) -> Target:
-        """A Target from a Target, a boolean mask, or a ``(points, masses)`` pair."""
-        if isinstance(target, Target):
-            return target
-        if isinstance(target, tuple) and len(target) == 2:
-            y, b = (np.asarray(t, dtype=np.float64) for t in target)
-            return cls(y, b)
-        return cls.from_mask(target)
-
-
-def _target_distribution(target) -> tuple[np.ndarray, np.ndarray]:
-    t = Target.coerce(target)
-    return t.points, t.masses
+#: Transport options of the point strategies: the auto solver bins the samples and
+#: stops its ε-scaling early (see :class:`Centroids`); other solvers take neither.
+_POINT_OPTIONS = {"auto": {"source_cell": "source_cell", "relative_blur": "relative_blur"}}
 
 
 @dataclass(frozen=True)
@@ -273,19 +265,14 @@ class Vertices(Strategy):
     ----------
     lift : {"pinv", "transpose"}
         Backprojection of each vertex's image motion (see :class:`Centroids`).
-    source_cell : float
-        Cell size of the auto solver's binning of the samples, as for
-        :class:`Centroids` (default 2 px; 0: solve on the samples). Measured on
-        the vertices of Armadillo against Suzanne at 1024²: transport 0.26 s
-        instead of 0.31 s, cost within 0.2% and smoothed-gradient cosine 0.9999.
-    relative_blur : float
-        The auto solver's ε-scaling stops once the blur is below this fraction
-        of the current W2 (:func:`otsil.multiscale.solve_multiscale`; 0: always
-        down to its ``blur``), as for :class:`Centroids`.
+    source_cell, relative_blur : float
+        Passed to the auto solver, as for :class:`Centroids`.
     """
 
     name: ClassVar[str] = "vertices"
+    summary: ClassVar[str] = "projected vertices, W2"
     p: ClassVar[int] = 2
+    TRANSPORT_OPTIONS: ClassVar[Mapping[str, Mapping[str, str]]] = _POINT_OPTIONS
     lift: str = DEFAULT_LIFT
     source_cell: float = 2.0
     relative_blur: float = 0.05
@@ -322,25 +309,28 @@ class Centroids(Strategy):
         takes the mean over its adjacent faces (``1/|T|`` of Eq. 14 with T the
         faces around the vertex), so uniform motions are reproduced.
     source_cell : float
-        At the final blur the auto solver keeps the samples on square cells of
-        this many pixels, each sample moving with its cell
-        (:func:`otsil.multiscale.solve_multiscale`); 0 solves on the samples
-        themselves. Default 2: on Armadillo → Suzanne at 1024² (centroids, 100
-        iterations) the same IoU to 1e-4 at every iteration checked, the same
-        mesh quality, and the transport in 0.28 s instead of 0.51 s.
+        Pixels per side of the square cells on which the auto solver keeps the
+        samples at its final blur, each sample moving with its cell
+        (``source_cell`` of :func:`otsil.multiscale.solve_multiscale`); 0 solves
+        on the samples themselves. Default 2.
     relative_blur : float
         The auto solver's ε-scaling stops at the first blur below this fraction
         of the current W2, never below its ``blur`` (0: always down to
-        ``blur``). While the mass travels far the velocity field needs no finer
-        blur (the entropic bias of the cost is about (σ/W)², 0.25% at 0.05).
-        Default 0.05: on Armadillo → Suzanne at 1024² (100 iterations) the IoU
-        at iterations 10/25/50/100 moved by at most 4e-4 for centroids and
-        vertices; on the 50k-point benchmark against a 1024² mask, 85 px away,
-        it takes the solve from 0.24 to 0.10 CPU s (cost +0.2%).
+        ``blur``): while the mass travels far the velocity field needs no finer
+        blur, the entropic bias of the cost being about (σ/W)². Default 0.05.
+
+    Notes
+    -----
+    Neither option is passed to the ``"exact"`` or ``"sinkhorn"`` solvers.
+    How the defaults were chosen (IoU per iteration and transport time with
+    and without them): ``docs/results.md`` (metamorphosis) and
+    ``benchmarks/RESULTS.md`` (``auto_loop``).
     """
 
     name: ClassVar[str] = "centroids"
+    summary: ClassVar[str] = "projected face centroids, W2"
     p: ClassVar[int] = 2
+    TRANSPORT_OPTIONS: ClassVar[Mapping[str, Mapping[str, str]]] = _POINT_OPTIONS
     lift: str = DEFAULT_LIFT
     weights: Literal["uniform", "area"] = "uniform"
     source_cell: float = 2.0
@@ -399,91 +389,76 @@ class _PixelFragments:
     blocks: np.ndarray  # (K, 3, 2) backprojection at the fragment's point
 
 
+@dataclass(frozen=True, eq=False)
+class PixelSamples(Samples):
+    """:class:`Samples` of the pixel strategy, with the fragments its lifts are built from."""
+
+    fragments: _PixelFragments | None = None
+
+
 @dataclass(frozen=True)
 class Pixels(Strategy):
     """Pixel centres of the rendered source silhouette, uniform mass (Eq. 9–10).
 
-    The defaults (``p=2, average="sum"``) are otsil's choice, not the paper's:
-    the paper's Eq. 9–10 transport the pixels with W1 and pool them by face
-    means, which is :class:`PixelsW1` (``"pixels-w1"``). On Armadillo →
-    Suzanne at 1024² with Large Steps, this default reaches IoU 0.829 / 0.846 /
-    0.905 / 0.947 / 0.977 at iterations 10 / 25 / 50 / 100 / 200 (0.8 first at
-    iteration 3, 0.95 at 101; 0.29 CPU s per iteration), meeting issue 6's
-    acceptance (0.8 within 50, 0.95 by 200), where the paper's W1 version
-    plateaus: 0.805 / 0.771 / 0.782 / 0.810 / 0.806 (``docs/results.md``,
-    metamorphosis). W2 gives a unique plan and barycentric velocities that
-    shrink as the silhouettes meet; W1 moves every pixel outside the overlap
-    at unit speed. The sum pooling makes the velocity's size grow with the
-    pixels per face: use it with a scale-free integrator (Large Steps, Adam),
-    or a step size tuned for it with plain gradient descent.
+    The source is rendered at ``resolution``; every silhouette pixel is a
+    sample of mass 1/N. After the transport, each pixel's image vector is
+    backprojected at every face whose projection contains the pixel's centre
+    (front and back alike, at that face's depth there), pooled per face and
+    then per vertex (Eq. 10).
+
+    The defaults (``p=2, average="sum"``) are otsil's, not the paper's; the
+    paper's Eq. 9–10 (W1 and face means) is :class:`PixelsW1`. How the two
+    compare: ``docs/results.md`` (metamorphosis).
 
     Parameters
     ----------
     lift : {"pinv", "transpose"}
-        How each pixel's vector is backprojected at each face in its visual
-        cone, at that face's depth there.
+        How each pixel's vector is backprojected at each face in its visual cone.
     resolution : int or (W, H) or None
-        Rendering resolution of the source silhouette; the paper uses 128²
-        to 512² and finds the coarser ones converge faster (Fig. 2). Default
-        256, or the camera's own resolution when that is coarser; None always
-        renders at the camera's resolution. Sample positions
-        are always given in the camera's pixel units, so they compare with
-        its target (see :meth:`velocity` for how the target is pooled).
+        Rendering resolution of the source silhouette (the paper uses 128² to
+        512², Fig. 2); the camera's own when that is coarser, or when None.
+        Positions are always in the camera's pixel units. When the rendering
+        is an integer fraction 1/k of the camera's resolution, the target mask
+        is pooled to k×k cells (mass-preserving, points at the cells'
+        centroids; :meth:`prepare_target`), so both live on one grid.
     p : {1, 2}
-        Cost exponent, default 2. 1 is the paper's (Eq. 10 uses ∇W¹): each pixel outside
-        the overlap moves at unit speed, whatever its distance, and at the
-        plateau (IoU ≈ 0.8) the lifted W1 velocity no longer lowers W1. 2
-        transports the same samples quadratically: a unique plan and
-        barycentric velocities ŷᵢ − xᵢ that shrink as the shapes meet.
+        Cost exponent. 2: a unique plan and barycentric velocities ŷᵢ − xᵢ
+        that shrink as the shapes meet. 1 (the paper's): every pixel outside
+        the overlap moves at unit speed, the mean unit direction of its mass.
     plan : {"solver", "relay"}
         Which W1 subgradient to lift (p = 1 only; the W1 plan is not unique
-        where the silhouettes overlap). ``"solver"``: the plan the solver
-        returns, which keeps the overlap's shared mass in place
-        (:func:`otsil.w1.common_mass_reduction`), so only pixels outside the
-        target move. ``"relay"``: every source pixel a transport segment passes
-        through relays up to its own mass along it (see Notes).
+        where the silhouettes overlap): the solver's plan, which keeps the
+        shared mass in place (:func:`otsil.w1.common_mass_reduction`), or the
+        relay plan (Notes).
     average : {"all", "moving", "sum"}
-        How Eq. 10 pools pixels into faces and faces into vertices, default
-        ``"sum"``. ``"all"`` (the paper's, with :class:`PixelsW1`):
-        each face takes the mean over the pixels in its cone, each vertex the
-        mean over its adjacent faces that received any. ``"moving"``: the same
-        counting only pixels with a nonzero velocity (and faces that received
-        one), so a face half over stationary pixels moves at the speed of its
-        moving ones. ``"sum"``: Eq. 10 as printed — a face's velocity is the
-        sum over the pixels in its cone and each vertex divides the sum over
-        its faces by |T|, all its adjacent faces; like the chain rule, a face
-        then weighs by the number of pixels it covers (stretched faces, such
-        as a fin of surface spanning a concavity of the target, get pulled
-        harder), and a uniform image motion no longer lifts to that motion;
-        the velocity's size grows with the pixels per face, which the
-        scale-free Large Steps and Adam steps ignore but plain gradient
-        descent does not.
+        How Eq. 10 pools. ``"all"``: each face takes the mean over the pixels
+        in its cone, each vertex the mean over its adjacent faces that received
+        any (a uniform image motion lifts to that motion). ``"moving"``: the
+        same counting only pixels with a nonzero velocity, so the lift depends
+        on the velocities (:meth:`sample` returns ``lift=None``).
+        ``"sum"`` (default): Eq. 10 as printed — a face sums its pixels and each
+        vertex divides the sum over its faces by their number |T|; like the
+        chain rule, a face weighs by the pixels it covers, and the velocity's
+        size grows with the pixels per face (use a scale-free integrator such
+        as Large Steps or Adam, or tune the step of plain gradient descent).
 
     Notes
     -----
-    Lifting (Eq. 10): every face whose projection contains a silhouette
-    pixel's centre — front and back alike, from the rasterizer's fragments —
-    receives that pixel's backprojected vector; each face pools what it
-    received (mean or sum); each vertex averages over its adjacent faces (those
-    that received anything, or all of them with ``"sum"``). A vertex none of
-    whose faces covers a pixel centre (tiny or edge-on faces) gets zero
-    velocity; a regularised integrator (Large Steps) carries it along with its
-    neighbours.
+    A vertex none of whose faces covers a pixel centre (tiny or edge-on faces)
+    gets zero velocity; a regularised integrator carries it with its neighbours.
 
-    *Relay plan.* If a segment of an optimal W1 plan carries mass w from
-    x_k to y_l and passes through the source pixel x_i (whose own mass a_i the
-    reduced plan keeps in place), sending x_k's mass to x_i's place and
-    x_i's mass on to y_l costs |x_k − x_i| + |x_i − y_l| = |x_k − y_l| (collinear
-    points): the plan stays optimal and x_i now moves along the segment. With
-    F_i the sum of w · (unit direction) over the segments through pixel i
-    (its own included), the relay velocity is F_i / max(|F_i|, a_i): as for any
-    plan, at most unit speed. It is the W1 subgradient that moves mass in
-    short steps through the overlap (a W1 plan close to W2, like the
-    monotone plan in 1D) instead of teleporting it across a stationary
-    interior. Collinearity is approximate on the pixel grid.
+    *Relay plan.* If a segment of an optimal W1 plan carries mass w from x_k
+    to y_l through the source pixel x_i, sending x_k's mass to x_i and x_i's
+    on to y_l costs |x_k − x_i| + |x_i − y_l| = |x_k − y_l| (collinear points),
+    so the plan stays optimal and x_i moves along the segment. With F_i the
+    sum of w · (unit direction) over the segments through pixel i, the relay
+    velocity is F_i / max(|F_i|, a_i), at most unit speed: mass moves in short
+    steps through the overlap instead of jumping across it. Collinearity is
+    approximate on the pixel grid.
     """
 
     name: ClassVar[str] = "pixels"
+    summary: ClassVar[str] = "rendered silhouette pixels, W2 with face sums (otsil's)"
     lift: str = DEFAULT_LIFT
     resolution: int | tuple[int, int] | None = 256
     p: int = 2
@@ -517,86 +492,44 @@ class Pixels(Strategy):
     def _scale(camera: Camera, render_cam: Camera) -> np.ndarray:
         return np.array([camera.width / render_cam.width, camera.height / render_cam.height])
 
-    def velocity(
-        self,
-        mesh: Mesh,
-        camera: Camera,
-        target,
-        *,
-        solver: str = "auto",
-        warm_start=None,
-        **transport_options,
-    ) -> VelocityEstimate:
-        """As :meth:`Strategy.velocity`, with the target pooled to the rendering grid.
-
-        When the source renders at an integer fraction 1/k of the camera's
-        resolution, the target mask is coarsened to k×k cells (mass-preserving,
-        points at the cells' centroids), so both distributions live on the
-        same grid and interior pixels of the overlap coincide exactly.
-        """
+    def prepare_target(self, target, camera: Camera) -> Target:
+        """The target, its mask pooled to k×k cells when the source renders at 1/k (see above)."""
         from otsil.distribution import coarsen_mask
-        from otsil.transport import transport
 
         t = Target.coerce(target)
         scale = self._scale(camera, self._render_camera(camera))
         k = int(round(scale[0]))
         if t.mask is not None and k > 1 and np.allclose(scale, k):
             t = Target(*coarsen_mask(t.mask, k), t.mask)
-        t0 = time.perf_counter()
+        return t
+
+    def sample(self, mesh: Mesh, camera: Camera) -> PixelSamples:
+        """The silhouette's pixel centres and the lift of Eq. 10 (None for ``average="moving"``)."""
         frags = self._fragments(mesh, camera)
         n = len(frags.positions)
-        masses = np.full(n, 1.0 / n)
         lift = None if self.average == "moving" else self._lift(mesh, frags, self.average)
-        t1 = time.perf_counter()
-        result = transport(
-            frags.positions,
-            masses,
-            t.points,
-            t.masses,
-            p=self.p,
-            solver=solver,
-            warm_start=warm_start,
-            return_plan=self.plan == "relay",
-            **transport_options,
-        )
-        t2 = time.perf_counter()
-        gradient = result.gradient
+        return PixelSamples(frags.positions, np.full(n, 1.0 / n), self.p, lift, self.lift, frags)
+
+    @property
+    def needs_plan(self) -> bool:
+        """The relay plan is built from the solver's plan."""
+        return self.plan == "relay"
+
+    def lift_velocity(
+        self, mesh: Mesh, samples: Samples, target: Target, result
+    ) -> tuple[np.ndarray, Samples]:
+        """Lift the solver's (or the relay plan's) gradient; build the ``"moving"`` lift here."""
+        frags, gradient = samples.fragments, result.gradient
         if self.plan == "relay":
             if result.plan is None:
                 raise RuntimeError("plan='relay' needs the transport plan; raise plan_max_entries")
-            gradient = _relay_gradient(frags, masses, t.points, result.plan)
-        u = image_velocity(gradient, masses, self.p, self.lift)
+            gradient = _relay_gradient(frags, samples.masses, target.points, result.plan)
+        u = image_velocity(gradient, samples.masses, self.p, self.lift)
+        lift = samples.lift
         if lift is None:
             lift = self._lift(mesh, frags, "moving", np.any(gradient != 0, axis=1))
-        velocity = np.asarray(lift @ u.ravel()).reshape(-1, 3)
-        t3 = time.perf_counter()
-        return VelocityEstimate(
-            velocity=velocity,
-            cost=result.cost,
-            n_samples=n,
-            n_targets=len(t.points),
-            seconds={"sample": t1 - t0, "transport": t2 - t1, "lift": t3 - t2},
-            transport=result,
-            samples=Samples(frags.positions, masses, self.p, lift, self.lift),
-        )
-
-    def sample(self, mesh: Mesh, camera: Camera) -> Samples:
-        """The silhouette's pixel centres and the lift of Eq. 10 counting every pixel.
-
-        With ``average="moving"`` the lift depends on the velocities, so
-        :meth:`velocity` builds it after the transport; this returns the
-        ``"all"`` lift then.
-        """
-        frags = self._fragments(mesh, camera)
-        n = len(frags.positions)
-        average = "sum" if self.average == "sum" else "all"
-        return Samples(
-            frags.positions,
-            np.full(n, 1.0 / n),
-            self.p,
-            self._lift(mesh, frags, average),
-            self.lift,
-        )
+            samples = replace(samples, lift=lift)
+        return np.asarray(lift @ u.ravel()).reshape(-1, 3), samples
 
     def _fragments(self, mesh: Mesh, camera: Camera) -> _PixelFragments:
         from otsil.raster import rasterize
@@ -670,14 +603,13 @@ class PixelsW1(Pixels):
     ``"pixels-w1"``: each pixel outside the overlap moves at unit speed (the
     mean unit direction of its mass), each face takes the mean over the pixels
     in its cone, each vertex the mean over its adjacent faces that received
-    any, so a uniform image motion lifts to that motion. On Armadillo →
-    Suzanne at 1024² with Large Steps it passes IoU 0.8 early and then
-    plateaus: 0.805 / 0.771 / 0.782 / 0.810 / 0.806 at 10 / 25 / 50 / 100 / 200
-    (``docs/results.md``); the paper-reproduction experiments use it.
-    ``plan="relay"`` needs it (or ``p=1``).
+    any, so a uniform image motion lifts to that motion. The
+    paper-reproduction experiments use it; ``plan="relay"`` needs it (or
+    ``p=1``). Results: ``docs/results.md`` (metamorphosis).
     """
 
     name: ClassVar[str] = "pixels-w1"
+    summary: ClassVar[str] = "rendered silhouette pixels, W1 with face means (the paper's)"
     p: int = 1
     average: Literal["all", "moving", "sum"] = "all"
 
@@ -691,6 +623,7 @@ class PixelsW2(Pixels):
     """
 
     name: ClassVar[str] = "pixels-w2"
+    summary: ClassVar[str] = "the same as pixels"
 
 
 def _relay_gradient(frags: _PixelFragments, masses: np.ndarray, y: np.ndarray, plan) -> np.ndarray:
@@ -711,9 +644,7 @@ def _relay_gradient(frags: _PixelFragments, masses: np.ndarray, y: np.ndarray, p
     # (directions change by < 1/10 rad): far pairs of a multiscale plan come in blocks
     lev = np.floor(np.log2(np.maximum(length / 16.0, 1.0))).astype(np.int64)
     cell = np.floor((y[j] - y.min(axis=0)) / (2.0**lev)[:, None]).astype(np.int64)
-    key = ((i * 32 + lev) << 40) | (cell[:, 0] << 20) | cell[:, 1]
-    _, group = np.unique(key, return_inverse=True)
-    group = group.ravel()
+    group = _group_rows(i, lev, cell[:, 0], cell[:, 1])
     w, i = np.bincount(group, weights=w), i[np.unique(group, return_index=True)[1]]
     end = np.column_stack([np.bincount(group, weights=P.data[keep] * y[j, c]) for c in range(2)])
     d = end / w[:, None] - x[i]
@@ -741,9 +672,40 @@ def _relay_gradient(frags: _PixelFragments, masses: np.ndarray, y: np.ndarray, p
     return -flux * (masses / norm)[:, None]
 
 
-def make_strategy(strategy: str | Strategy, **params) -> Strategy:
-    """A strategy from its registry name (``"pixels"``, ``"pixels-w1"``, ``"centroids"``, …)."""
-    if isinstance(strategy, Strategy):
+def _group_rows(*columns: np.ndarray) -> np.ndarray:
+    """The group of each row of equal ``columns`` (integer arrays of one length).
+
+    Groups are numbered 0, 1, … in the lexicographic order of the rows, first
+    column first, whatever the columns' ranges (no packed key to overflow).
+    """
+    order = np.lexsort(columns[::-1])  # lexsort's primary key is its last
+    ordered = [c[order] for c in columns]
+    new = np.ones(len(order), dtype=bool)
+    if len(order) > 1:
+        new[1:] = np.any([c[1:] != c[:-1] for c in ordered], axis=0)
+    group = np.empty(len(order), dtype=np.int64)
+    group[order] = np.cumsum(new) - 1
+    return group
+
+
+def make_strategy(strategy, **params) -> VelocityEstimator:
+    """A velocity estimator from its registry name, its class, or itself.
+
+    Parameters
+    ----------
+    strategy : str, type, or VelocityEstimator
+        A key of :data:`STRATEGIES` (``"centroids"``, ``"pixels"``,
+        ``"diffrast"``, …), an estimator class (built with ``params``), or a
+        configured instance (returned as it is; ``params`` must be empty).
+    **params
+        The class's fields (``Pixels(resolution=128)`` is
+        ``make_strategy("pixels", resolution=128)``).
+    """
+    if isinstance(strategy, type):
+        if not callable(getattr(strategy, "velocity", None)):
+            raise TypeError(f"{strategy.__name__} has no velocity() method: not a strategy")
+        return strategy(**params)
+    if isinstance(strategy, VelocityEstimator):
         if params:
             raise TypeError("parameters go with a strategy name, not a strategy instance")
         return strategy
@@ -754,6 +716,15 @@ def make_strategy(strategy: str | Strategy, **params) -> Strategy:
             f"unknown strategy {strategy!r}; choose one of {', '.join(sorted(STRATEGIES))}"
         ) from None
     return cls(**params)
+
+
+def strategy_help(default: str | None = None) -> str:
+    """One line listing every registered estimator with its summary (for ``--help``)."""
+    parts = []
+    for name in sorted(STRATEGIES):
+        mark = ", default" if name == default else ""
+        parts.append(f"{name} ({STRATEGIES[name].summary}{mark})")
+    return "; ".join(parts)
 
 
 def vertex_velocity(

@@ -426,7 +426,7 @@ def test_strategy_is_registered_and_returns_minus_the_gradient():
     assert est.cost == value
     assert est.n_samples == antialias(mesh, cam)[1].n_pairs > 0
     assert est.n_targets == int(target.sum())
-    assert est.transport.state is None
+    assert est.transport is None and est.warm_start is None
     assert set(est.seconds) == {"sample", "transport", "lift"}
     est1 = DiffRast(loss="l1").velocity(mesh, cam, target)
     assert np.array_equal(est1.velocity, -silhouette_loss_and_gradient(mesh, cam, target, "l1")[1])

@@ -520,3 +520,70 @@ def test_point_strategies_bin_samples_and_stop_the_blur_only_for_the_auto_solver
         cls(source_cell=-1.0)
     with pytest.raises(ValueError, match="relative_blur"):
         cls(relative_blur=float("nan"))
+
+
+def test_relay_groups_do_not_collide_above_two_to_the_nineteen_source_pixels():
+    """Pixels i and i + 2**19 with ends in one cell stay two segments (a packed
+    ``(i * 32 + level) << 40`` key merged them, moving only pixel i)."""
+    import scipy.sparse as sp
+
+    from otsil.strategies import _PixelFragments, _relay_gradient
+
+    h, w = 513, 1024  # 525,312 source pixels > 2**19
+    pix = np.arange(h * w)
+    positions = np.column_stack([pix % w + 0.5, pix // w + 0.5])
+    empty = np.zeros(0, np.int64)
+    frags = _PixelFragments(positions, pix, (h, w), np.ones(2), empty, empty, np.zeros((0, 3, 2)))
+    a = np.full(h * w, 1.0 / (h * w))
+    y = np.array([[3000.5, 256.5]])  # outside the grid, equally far from both rows
+    rows = np.array([0, 2**19])  # pixel (0, 0) and pixel (512, 0)
+    plan = sp.coo_matrix((a[rows], (rows, [0, 0])), shape=(h * w, 1))
+    got = _relay_gradient(frags, a, y, plan)
+    for i in rows:  # each start pixel carries its own mass towards y: gradient −aᵢ · unit
+        d = y[0] - positions[i]
+        np.testing.assert_allclose(got[i], -a[i] * d / np.linalg.norm(d), rtol=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 3), st.integers(-2, 2), st.integers(0, 2)), max_size=30))
+def test_group_rows_numbers_equal_rows_in_lexicographic_order(rows):
+    from otsil.strategies import _group_rows
+
+    cols = [np.array([r[k] for r in rows], dtype=np.int64) for k in range(3)]
+    got = _group_rows(*cols)
+    distinct = sorted(set(rows))  # independent: Python's tuple order
+    assert got.tolist() == [distinct.index(r) for r in rows]
+
+
+def test_registry_lists_every_estimator_and_a_new_strategy_is_one_class():
+    from otsil.estimator import VelocityEstimator
+    from otsil.strategies import Samples, Strategy, strategy_help
+
+    assert {"vertices", "centroids", "pixels", "pixels-w1", "pixels-w2", "diffrast"} <= set(
+        STRATEGIES
+    )
+    for name, cls in STRATEGIES.items():
+        assert cls.name == name and cls.summary
+        assert isinstance(make_strategy(name), VelocityEstimator)
+        assert f"{name} ({cls.summary}" in strategy_help()
+
+    class Origin(Strategy):  # one sample at the origin of the image, lifted to nothing
+        name = "test-origin"
+        summary = "a test strategy"
+
+        def sample(self, mesh, camera):
+            import scipy.sparse as sp
+
+            lift = sp.csr_matrix((3 * mesh.n_vertices, 2))
+            return Samples(np.zeros((1, 2)), np.ones(1), 2, lift, "pinv")
+
+    try:
+        assert STRATEGIES["test-origin"] is Origin
+        assert "test-origin (a test strategy)" in strategy_help()
+        mesh = random_mesh(np.random.default_rng(1))
+        cam = Camera.default(16)
+        est = make_strategy("test-origin").velocity(mesh, cam, rasterize(mesh, cam).mask)
+        assert est.n_samples == 1 and np.all(est.velocity == 0) and est.cost > 0
+        assert isinstance(make_strategy(Origin), Origin)
+    finally:
+        del STRATEGIES["test-origin"]
