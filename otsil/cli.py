@@ -94,6 +94,7 @@ def cmd_morph(args: argparse.Namespace) -> int:
         callback=save_snapshot,
         progress=not args.quiet,
         combine=args.combine,
+        dump=args.dump,
     )
     write_outputs(result, out, label=f"{Path(args.source).stem} -> {name}")
     first, last = result.history[0], result.history[-1]
@@ -265,6 +266,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from otsil.strategies import STRATEGIES, strategy_help  # the registry names every choice
+
     parser = _Parser(
         prog="otsil",
         description="Deform a mesh until its silhouette matches a target, by optimal transport.",
@@ -297,8 +300,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--strategy",
         default="centroids",
-        help="centroids (default), vertices, pixels (W2, otsil's), pixels-w1 (W1, the paper's) "
-        "or diffrast (the rasterizer baseline)",
+        choices=sorted(STRATEGIES),
+        metavar="NAME",
+        help=strategy_help("centroids"),
     )
     p.add_argument("--integrator", default="largesteps", help="largesteps, adam or gd")
     p.add_argument("--iters", type=_positive_int, default=100, help="maximum iterations")
@@ -311,6 +315,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-normalize", action="store_true", help="keep meshes as stored")
     p.add_argument("--force", action="store_true", help="write into an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--dump", metavar="DIR", help="write one .npz per iteration into DIR (oracle dumps)"
+    )
     p.set_defaults(run=cmd_morph)
 
     from otsil.experiments import EXPERIMENTS
@@ -362,8 +369,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--strategy",
         default="pixels-w1",
-        help="pixels-w1 (default: the paper's W1, which moves only the mass that has to move: "
-        "4x less drift outside an arm edit than W2), pixels (W2), vertices, centroids",
+        choices=sorted(STRATEGIES),
+        metavar="NAME",
+        help=strategy_help("pixels-w1") + " (pixels-w1 moves only the mass that has to move: "
+        "4x less drift outside an arm edit than W2)",
     )
     p.add_argument("--integrator", default="largesteps", help="largesteps, adam or gd")
     p.add_argument(

@@ -12,10 +12,9 @@ upstream commit) and SHA-256. A model file is looked up
    pooch when missing.
 
 Either way its SHA-256 is checked on every call, so a truncated or different
-file is reported, never loaded. Sources and terms of use of the models are in
-``data/README.md`` of the repository: Armadillo and Lucy (Stanford 3D Scanning
-Repository) and Igea (Cyberware) are for research and teaching use, with
-credit; Suzanne (Blender) and Spot (Keenan Crane, CC0) are free.
+file is reported, never loaded. Sources and terms of use of the models (some
+are for research and teaching use only, with credit) are in ``data/README.md``
+of the repository.
 """
 
 from __future__ import annotations

@@ -10,7 +10,10 @@ Every integrator is built from the start positions ``(V, 3)`` and the faces
 ``(F, 3)`` (or from an :class:`otsil.Mesh` with ``from_mesh``), keeps all its
 state (positions, moments, step count, factorisation) in the object, and
 ``step(velocity)`` returns the new positions. Use :func:`make_integrator` to
-pick one by name from :data:`INTEGRATORS`. Step sizes and moment rates
+pick one by name from :data:`INTEGRATORS`. Built without vertices and faces
+(``Adam(lr=0.01)``), or as ``Adam.spec(lr=0.01)``, an integrator is a
+mesh-free specification (:class:`IntegratorSpec`) that :func:`otsil.morph`
+binds to the mesh when the run starts. Step sizes and moment rates
 (``lr``, ``betas``, ``eps``) are plain attributes and may be changed between
 steps (a schedule); what M is built from (``lambda_``, ``alpha``,
 ``laplacian``) is read-only.
@@ -26,6 +29,9 @@ in float64 and reused by every step.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any, Literal
 
 import numpy as np
@@ -38,6 +44,7 @@ from otsil.mesh import Mesh
 
 __all__ = [
     "INTEGRATORS",
+    "IntegratorSpec",
     "Adam",
     "GradientDescent",
     "Integrator",
@@ -56,15 +63,37 @@ class Integrator(ABC):
 
     Parameters
     ----------
-    vertices : array_like, shape (V, 3)
+    vertices : array_like, shape (V, 3), optional
         Start positions (copied; validated like :class:`otsil.Mesh`).
-    faces : array_like, shape (F, 3)
+    faces : array_like, shape (F, 3), optional
         Triangles; the connectivity stays fixed for the integrator's life
         (call :meth:`reset` or build a new integrator after remeshing).
+        Without vertices and faces the integrator is *unbound*: it holds only
+        its hyper-parameters, cannot step, and :meth:`bind` builds a bound one.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
-        self._set_mesh(vertices, faces)
+    def __init__(self, vertices: np.ndarray | None = None, faces: np.ndarray | None = None) -> None:
+        if (vertices is None) != (faces is None):
+            raise TypeError("give both vertices and faces, or neither (an unbound integrator)")
+        self._x: np.ndarray | None = None
+        self._faces: np.ndarray | None = None
+        self.n_steps = 0
+        if vertices is not None:
+            self._set_mesh(vertices, faces)
+
+    @property
+    def bound(self) -> bool:
+        """Whether the integrator has a mesh (vertices and faces) to step."""
+        return self._x is not None
+
+    @classmethod
+    def spec(cls, **params: Any) -> IntegratorSpec:
+        """A mesh-free specification of this integrator with ``params`` (checked when bound)."""
+        return IntegratorSpec(cls, params)
+
+    def bind(self, vertices: np.ndarray, faces: np.ndarray) -> Integrator:
+        """A new integrator of this class and hyper-parameters on ``vertices`` and ``faces``."""
+        return type(self)(vertices, faces, **self._params())
 
     def _set_mesh(self, vertices: np.ndarray, faces: np.ndarray) -> None:
         mesh = Mesh(vertices, faces)
@@ -82,6 +111,7 @@ class Integrator(ABC):
     @property
     def positions(self) -> np.ndarray:
         """Current vertex positions, shape (V, 3) (a copy)."""
+        self._require_mesh()
         return self._x.copy()
 
     @property
@@ -91,7 +121,14 @@ class Integrator(ABC):
 
     @property
     def n_vertices(self) -> int:
-        return len(self._x)
+        return 0 if self._x is None else len(self._x)
+
+    def _require_mesh(self) -> None:
+        if self._x is None:
+            raise TypeError(
+                f"this {type(self).__name__} has no mesh (built without vertices and faces); "
+                "pass it to otsil.morph or call .bind(vertices, faces)"
+            )
 
     def step(self, velocity: np.ndarray) -> np.ndarray:
         """Advance one step along ``velocity`` (the descent direction, −gradient).
@@ -111,6 +148,7 @@ class Integrator(ABC):
         ValueError
             If ``velocity`` has the wrong shape or holds NaN or infinity.
         """
+        self._require_mesh()
         v = self._check_velocity(velocity)
         self._x = self._update(v)
         self.n_steps += 1
@@ -123,9 +161,23 @@ class Integrator(ABC):
         connectivity (Large Steps' factorisation) is redone only when it changed.
         """
         old_faces, old_n = self._faces, self.n_vertices
+        if old_faces is None and faces is None:
+            raise TypeError("an unbound integrator needs faces to reset; or call .bind()")
         self._set_mesh(vertices, old_faces if faces is None else faces)
-        changed = self.n_vertices != old_n or not np.array_equal(self._faces, old_faces)
+        changed = (
+            old_faces is None
+            or self.n_vertices != old_n
+            or not np.array_equal(self._faces, old_faces)
+        )
         self._reset_state(changed)
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """The optimiser state as arrays (copies): ``positions`` and the subclass's moments."""
+        self._require_mesh()
+        return {"positions": self._x.copy(), "n_steps": np.array(self.n_steps), **self._state()}
+
+    def _state(self) -> dict[str, np.ndarray]:
+        return {}
 
     @abstractmethod
     def _reset_state(self, connectivity_changed: bool) -> None:
@@ -160,7 +212,8 @@ class Integrator(ABC):
 
     def __repr__(self) -> str:
         params = ", ".join(f"{k}={v!r}" for k, v in self._params().items())
-        return f"{type(self).__name__}(n_vertices={self.n_vertices}, {params})"
+        size = f"n_vertices={self.n_vertices}, " if self.bound else ""
+        return f"{type(self).__name__}({size}{params})"
 
 
 class GradientDescent(Integrator):
@@ -171,11 +224,11 @@ class GradientDescent(Integrator):
     vertices, faces : see :class:`Integrator`
     lr : float
         Step length (positive). With ``lr = 1`` each vertex moves by its velocity.
-        Default 0.3, chosen by ``benchmarks/sweep_integrators.py`` (centroids
-        and vertices, whose velocities are displacements to the barycentric
-        targets; lr = 1 overshoots and stalls lower on Armadillo → Suzanne).
-        The pixel strategy's velocities are unit directions (at most 1 px), so
-        it needs a larger lr.
+        Default 0.3, for the point strategies, whose velocities are
+        displacements to the barycentric targets (the sweep that chose it:
+        ``benchmarks/sweep_integrators.py``, results in ``benchmarks/RESULTS.md``).
+        The W1 pixel strategy's velocities are unit directions (at most 1 px),
+        so it needs a larger lr.
 
     Examples
     --------
@@ -184,7 +237,9 @@ class GradientDescent(Integrator):
     [0.5, 0.5, 0.5]
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, lr: float = 0.3) -> None:
+    def __init__(
+        self, vertices: np.ndarray | None = None, faces: np.ndarray | None = None, lr: float = 0.3
+    ) -> None:
         super().__init__(vertices, faces)
         self.lr = _positive("lr", lr)
 
@@ -209,9 +264,8 @@ class Adam(Integrator):
     ----------
     vertices, faces : see :class:`Integrator`
     lr : float
-        Step size α (positive), in the units of the positions. Default 1e-2,
-        confirmed by ``benchmarks/sweep_integrators.py`` (3e-3 is slow, 3e-2
-        roughens the mesh: 20–40 × the start's Dirichlet energy).
+        Step size α (positive), in the units of the positions. Default 1e-2
+        (``benchmarks/sweep_integrators.py``; ``benchmarks/RESULTS.md``).
     betas : (float, float)
         Moment decay rates (β₁, β₂), each in [0, 1).
     eps : float
@@ -226,8 +280,8 @@ class Adam(Integrator):
 
     def __init__(
         self,
-        vertices: np.ndarray,
-        faces: np.ndarray,
+        vertices: np.ndarray | None = None,
+        faces: np.ndarray | None = None,
         lr: float = 1e-2,
         betas: tuple[float, float] = (0.9, 0.999),
         eps: float = 1e-8,
@@ -236,7 +290,8 @@ class Adam(Integrator):
         self.lr = _positive("lr", lr)
         self.betas = _betas(betas)
         self.eps = _positive("eps", eps)
-        self._reset_state(True)
+        if self.bound:
+            self._reset_state(True)
 
     def _reset_state(self, connectivity_changed: bool) -> None:
         self._m1 = np.zeros_like(self._x)
@@ -244,6 +299,9 @@ class Adam(Integrator):
 
     def _params(self) -> dict[str, Any]:
         return {"lr": self.lr, "betas": self.betas, "eps": self.eps}
+
+    def _state(self) -> dict[str, np.ndarray]:
+        return {"m1": self._m1.copy(), "m2": self._m2.copy()}
 
     def _update(self, velocity: np.ndarray) -> np.ndarray:
         b1, b2 = self.betas
@@ -328,20 +386,12 @@ class LargeSteps(Integrator):
     alpha : float, optional
         α ∈ [0, 1) of ``M = (1 − α)I + αL``; exclusive with ``lambda_``.
     lr : float
-        Step size in u (positive). Default 0.3. Measured by
-        ``benchmarks/sweep_integrators.py`` (λ ∈ {4, 19, 49, 99} ×
-        lr ∈ {1e-2, 3e-2, 1e-1, 3e-1} on two metamorphosis tasks, centroids and
-        vertices): the reference implementation's lr = 3e-2 moves a
-        silhouette-driven mesh too slowly (IoU 0.82 instead of 0.98 after 100
-        iterations of puppet → blob at 256²); lr = 0.3 wins at every λ; lr = 1
-        roughens the mesh; the cotangent Laplacian and β₂ = 0.99 change nothing
-        measurable. λ = 4 scores highest on IoU, but λ = 19 reaches nearly the
-        same IoU with about half the stretching (Dirichlet energy ratio 3.3 vs
-        7.3 on Armadillo) and visibly smoother meshes (creases with λ = 4 on
-        puppet → blob), so it is the default: Armadillo → Suzanne at 1024²,
-        centroids, IoU 0.786 / 0.893 / 0.971 / 0.988 / 0.991 at iterations
-        10 / 25 / 50 / 100 / 200. The α form with lr is the λ = α/(1 − α) form
-        with lr/(1 − α).
+        Step size in u (positive). Default 0.3, with λ = 19: larger than the
+        reference implementation's 3e-2, which moves a silhouette-driven mesh
+        too slowly; λ = 19 trades a little IoU against λ = 4 for a smoother
+        mesh. The sweep that chose both (``benchmarks/sweep_integrators.py``)
+        is in ``benchmarks/RESULTS.md``. The α form with lr is the
+        λ = α/(1 − α) form with lr/(1 − α).
     laplacian : {"uniform", "cotangent"}
         See :func:`large_steps_matrix`.
     betas : (float, float)
@@ -361,8 +411,8 @@ class LargeSteps(Integrator):
 
     def __init__(
         self,
-        vertices: np.ndarray,
-        faces: np.ndarray,
+        vertices: np.ndarray | None = None,
+        faces: np.ndarray | None = None,
         lambda_: float | None = None,
         alpha: float | None = None,
         lr: float = 0.3,
@@ -382,7 +432,8 @@ class LargeSteps(Integrator):
         self.lr = _positive("lr", lr)
         self.betas = _betas(betas)
         self.eps = _positive("eps", eps)
-        self._reset_state(True)
+        if self.bound:
+            self._reset_state(True)
 
     @property
     def lambda_(self) -> float | None:
@@ -437,6 +488,9 @@ class LargeSteps(Integrator):
             "eps": self.eps,
         }
 
+    def _state(self) -> dict[str, np.ndarray]:
+        return {"u": self._u.copy(), "m1": self._m1.copy(), "m2": self._m2.copy()}
+
     def _update(self, velocity: np.ndarray) -> np.ndarray:
         b1, b2 = self.betas
         t = self.n_steps + 1
@@ -473,23 +527,75 @@ INTEGRATORS: dict[str, type[Integrator]] = {
 }
 
 
-def make_integrator(
-    name: str, vertices: np.ndarray, faces: np.ndarray, **params: Any
-) -> Integrator:
-    """Build the integrator registered as ``name`` in :data:`INTEGRATORS`.
+@dataclass(frozen=True)
+class IntegratorSpec:
+    """An integrator without a mesh: its class and hyper-parameters, bound later.
+
+    :func:`otsil.morph` binds it to the source's vertices and faces when the
+    run starts, and again whenever the connectivity changes.
+
+    Parameters
+    ----------
+    kind : type[Integrator]
+        The integrator class (:data:`INTEGRATORS` holds the registered ones).
+    options : mapping
+        Its constructor keywords (``lr``, ``lambda_``, …), checked at once.
+
+    Examples
+    --------
+    >>> spec = LargeSteps.spec(lambda_=4.0, lr=0.1)
+    >>> spec.bind(np.eye(3), [[0, 1, 2]]).lambda_
+    4.0
+    >>> IntegratorSpec.coerce("gd", {"lr": 0.5}).bind(np.eye(3), [[0, 1, 2]])
+    GradientDescent(n_vertices=3, lr=0.5)
+    """
+
+    kind: type[Integrator]
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not (isinstance(self.kind, type) and issubclass(self.kind, Integrator)):
+            raise TypeError(f"kind must be an Integrator class, got {self.kind!r}")
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+        self.kind(**self.options)  # an unbound build checks every option, with no mesh
+
+    @classmethod
+    def coerce(cls, integrator, options: Mapping[str, Any] | None = None) -> IntegratorSpec:
+        """A spec from a registry name, a class, a spec, or an integrator (its hyper-parameters).
+
+        ``options`` override the ones ``integrator`` already carries. A bound
+        integrator contributes its hyper-parameters, not its state.
+        """
+        extra = dict(options or {})
+        if isinstance(integrator, IntegratorSpec):
+            return cls(integrator.kind, {**integrator.options, **extra})
+        if isinstance(integrator, Integrator):
+            return cls(type(integrator), {**integrator._params(), **extra})
+        if isinstance(integrator, type):
+            return cls(integrator, extra)
+        try:
+            kind = INTEGRATORS[integrator]
+        except (KeyError, TypeError):
+            raise ValueError(
+                f"unknown integrator {integrator!r}; choose one of {', '.join(sorted(INTEGRATORS))}"
+                ", or pass an Integrator class, instance or spec"
+            ) from None
+        return cls(kind, extra)
+
+    def bind(self, vertices: np.ndarray, faces: np.ndarray) -> Integrator:
+        """The integrator on these start positions and faces."""
+        return self.kind(vertices, faces, **self.options)
+
+
+def make_integrator(name, vertices: np.ndarray, faces: np.ndarray, **params: Any) -> Integrator:
+    """Build the integrator ``name`` (a key of :data:`INTEGRATORS`, a class or a spec).
 
     Examples
     --------
     >>> make_integrator("gd", np.eye(3), [[0, 1, 2]], lr=0.1)
     GradientDescent(n_vertices=3, lr=0.1)
     """
-    try:
-        cls = INTEGRATORS[name]
-    except (KeyError, TypeError):
-        raise ValueError(
-            f"unknown integrator {name!r}; choose one of {', '.join(sorted(INTEGRATORS))}"
-        ) from None
-    return cls(vertices, faces, **params)
+    return IntegratorSpec.coerce(name, params).bind(vertices, faces)
 
 
 def _positive(name: str, value: float) -> float:

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -20,9 +20,20 @@ from otsil.camera import Camera
 from otsil.mesh import Mesh
 from otsil.mesh import normalize as normalize_mesh
 
-__all__ = ["morph", "MorphResult", "IterationRecord", "prepare_target", "STAGES"]
+__all__ = [
+    "morph",
+    "MorphResult",
+    "IterationRecord",
+    "Refiner",
+    "StopRule",
+    "StepEstimate",
+    "Estimation",
+    "dump_iteration",
+    "prepare_target",
+    "STAGES",
+]
 
-STAGES = ("sample", "transport", "lift", "integrate", "evaluate")
+STAGES = ("sample", "transport", "lift", "combine", "integrate", "evaluate")
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".gif", ".webp"}
 
 
@@ -56,7 +67,7 @@ class MorphResult:
     mesh : Mesh
         The last good mesh.
     snapshots : dict[int, ndarray]
-        Vertex positions (V, 3) at the saved iterations (faces are ``mesh.faces``).
+        Vertex positions (V, 3) at the saved iterations (their faces: :meth:`mesh_at`).
     history : list[IterationRecord]
     target : ndarray (H, W) bool
         The (first view's) target silhouette at the evaluation resolution.
@@ -66,6 +77,11 @@ class MorphResult:
         Why the run ended: ``"iterations"``, ``"target_iou"``, ``"stalled"``,
         ``"interrupted"``, ``"callback"`` or ``"nan"``.
     message : str
+    views : tuple of View
+    faces : dict[int, ndarray]
+        The faces in use from each iteration on: ``{0: start faces}`` and one
+        entry per connectivity change (``morph(refine=...)``); empty means
+        ``mesh.faces`` throughout.
     """
 
     mesh: Mesh
@@ -76,13 +92,17 @@ class MorphResult:
     stopped: str
     message: str = ""
     views: tuple = ()
+    faces: dict[int, np.ndarray] = field(default_factory=dict)
 
     @property
     def iou(self) -> np.ndarray:
         return np.array([r.iou for r in self.history])
 
     def mesh_at(self, iteration: int) -> Mesh:
-        return Mesh(self.snapshots[iteration], self.mesh.faces)
+        """The mesh saved at ``iteration`` (a key of :attr:`snapshots`), with its faces."""
+        since = [k for k in self.faces if k <= iteration]
+        faces = self.faces[max(since)] if since else self.mesh.faces
+        return Mesh(self.snapshots[iteration], faces)
 
     def rows(self) -> list[dict[str, Any]]:
         return [r.row() for r in self.history]
@@ -159,6 +179,128 @@ def _is_view_list(target) -> bool:
     )
 
 
+class Refiner(Protocol):
+    """A connectivity change between iterations: what ``morph(refine=...)`` calls.
+
+    ``refine(record, mesh)`` receives the last :class:`IterationRecord` and the
+    current mesh before every step (the first call gets iteration 0) and
+    returns a new :class:`otsil.Mesh` (any vertices and faces) or None to go
+    on with ``mesh``. After a new mesh the loop rebinds the integrator
+    (:meth:`otsil.Integrator.reset`: hyper-parameters kept, moments reset),
+    drops the transport warm starts and recomputes the face topology of the
+    silhouette rasterizer (:func:`otsil.raster.mask_topology`).
+    """
+
+    def __call__(self, record: IterationRecord, mesh: Mesh) -> Mesh | None: ...
+
+
+@dataclass(frozen=True)
+class StopRule:
+    """When :func:`morph` stops, checked after each iteration in this order.
+
+    Attributes
+    ----------
+    iterations : int
+        Maximum number of steps (``"iterations"``).
+    target_iou : float, optional
+        Stop once the IoU reaches it (``"target_iou"``).
+    patience, min_delta
+        Stop when the best IoU has not risen by more than ``min_delta`` for
+        ``patience`` iterations (``"stalled"``; off when ``patience`` is None).
+    callback : callable, optional
+        ``callback(record, mesh)`` after each iteration; True stops (``"callback"``).
+    """
+
+    iterations: int = 100
+    target_iou: float | None = None
+    patience: int | None = None
+    min_delta: float = 1e-4
+    callback: Callable[[IterationRecord, Mesh], bool | None] | None = None
+
+    def __post_init__(self):
+        if self.iterations < 0:
+            raise ValueError(f"iterations must be non-negative, got {self.iterations}")
+
+    def reason(self, history: Sequence[IterationRecord], mesh: Mesh) -> str | None:
+        """Why to stop after ``history[-1]`` (calling the callback once), or None."""
+        rec = history[-1]
+        if self.callback is not None and self.callback(rec, mesh):
+            return "callback"
+        if self.target_iou is not None and rec.iou >= self.target_iou:
+            return "target_iou"
+        if self.patience is not None and self._since_best(history) >= self.patience:
+            return "stalled"
+        return None
+
+    def _since_best(self, history: Sequence[IterationRecord]) -> int:
+        best, since = history[0].iou, 0
+        for r in history[1:]:
+            best, since = (r.iou, 0) if r.iou > best + self.min_delta else (best, since + 1)
+        return since
+
+
+@dataclass(frozen=True, eq=False)
+class StepEstimate:
+    """The velocity of one iteration over all views: per view, then combined.
+
+    Attributes
+    ----------
+    velocity : ndarray, shape (V, 3)
+        The combined velocity handed to the integrator.
+    views : tuple of VelocityEstimate
+        Each view's own estimate.
+    seconds : dict
+        Wall time per stage, summed over views: ``sample``, ``transport``,
+        ``lift``, and ``combine`` (the multi-view combination).
+    """
+
+    velocity: np.ndarray
+    views: tuple
+    seconds: dict[str, float]
+
+    @property
+    def warm_starts(self) -> list:
+        return [e.warm_start for e in self.views]
+
+    def totals(self) -> tuple[float, int, int]:
+        """(cost, samples, targets) summed over views."""
+        return (
+            sum(e.cost for e in self.views),
+            sum(e.n_samples for e in self.views),
+            sum(e.n_targets for e in self.views),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Estimation:
+    """How :func:`morph` estimates a velocity: the estimator, its solver, the view combination."""
+
+    strategy: Any
+    solver: str = "auto"
+    transport_options: Mapping[str, Any] = field(default_factory=dict)
+    combine: str = "rim"
+    combine_options: Mapping[str, Any] = field(default_factory=dict)
+
+    def __call__(self, mesh: Mesh, views: Sequence, warm_starts: Sequence) -> StepEstimate:
+        """Estimate each view's velocity (warm-started) and combine them per vertex."""
+        from otsil.multiview import combine_velocities
+
+        ests = tuple(
+            self.strategy.velocity(
+                mesh, v.camera, v.target, solver=self.solver, warm_start=w,
+                **self.transport_options,
+            )
+            for v, w in zip(views, warm_starts, strict=True)
+        )  # fmt: skip
+        t0 = time.perf_counter()
+        velocity = combine_velocities(
+            mesh, [v.camera for v in views], [e.velocity for e in ests], self.combine,
+            **self.combine_options,
+        )  # fmt: skip
+        seconds = {**_sum_seconds(ests), "combine": time.perf_counter() - t0}
+        return StepEstimate(velocity, ests, seconds)
+
+
 def morph(
     source,
     target,
@@ -181,8 +323,14 @@ def morph(
     progress: bool = False,
     combine: str = "rim",
     combine_options: dict | None = None,
+    refine: Refiner | None = None,
+    dump: str | Path | None = None,
 ) -> MorphResult:
     """Deform ``source`` until its silhouette matches ``target``.
+
+    Each iteration (§3): refine the mesh if ``refine`` says so; estimate the
+    velocity of every view (Eq. 7) and combine them; take one integrator step
+    (§3.3); measure the IoU of the new silhouette(s); check the stop rules.
 
     Parameters
     ----------
@@ -197,11 +345,17 @@ def morph(
         the IoU is the mean over views.
     camera : Camera, optional
         Defaults to :meth:`Camera.default` at ``resolution`` (single view).
-    strategy : str or Strategy
-        ``"centroids"`` (default), ``"vertices"``, ``"pixels"`` (W2 with face
-        sums, otsil's), ``"pixels-w1"`` (W1 with face means, the paper's), …
-    integrator : str
-        ``"largesteps"`` (default), ``"adam"``, ``"gd"``.
+    strategy : str, type, or VelocityEstimator
+        A key of :data:`otsil.STRATEGIES` (``"centroids"`` by default,
+        ``"vertices"``, ``"pixels"``, ``"pixels-w1"``, ``"diffrast"``, …), an
+        estimator class, or a configured instance; ``strategy_options`` are
+        the class's fields.
+    integrator : str, type, Integrator or IntegratorSpec
+        ``"largesteps"`` (default), ``"adam"``, ``"gd"``, an integrator class,
+        a spec (``otsil.LargeSteps.spec(lambda_=4)``) or an unbound instance
+        (``otsil.Adam(lr=1e-2)``); a bound instance gives its hyper-parameters,
+        not its state. Bound to the mesh when the run starts;
+        ``integrator_options`` override its options.
     iterations : int
         Maximum number of steps.
     resolution : int or (W, H)
@@ -209,97 +363,86 @@ def morph(
     normalize : bool
         Centre and scale source and target meshes to unit bounding spheres at
         the origin (a common frame) before starting. Masks are not touched.
-    target_iou : float, optional
-        Stop once the IoU reaches this value.
-    patience, min_delta
-        Stop when the best IoU has not improved by ``min_delta`` for
-        ``patience`` iterations (off when None).
+    target_iou, patience, min_delta, callback
+        Stop rules, see :class:`StopRule`.
     save : sequence of int, or int, or None
         Iterations whose meshes to keep (an int k keeps every k-th); the start
         and the last iteration are always kept.
-    callback : callable, optional
-        ``callback(record, mesh)`` after each iteration; returning True stops.
+    solver, transport_options
+        Passed to :func:`otsil.transport` by the transport strategies (the
+        strategy's own options come first; these override them).
     progress : bool
         Show a progress bar.
     combine : {"rim", "facing", "mean"}
         How several views' velocities are combined (ignored for one view); see
         :func:`otsil.multiview.combine_velocities`.
     combine_options : dict, optional
-        Keyword options of the combination rule, passed on to
-        :func:`otsil.multiview.combine_velocities`: ``rim_width`` (the rim
-        band σ in pixels) and ``fill`` (the groove-filling gain). Checked
-        even for one view, where they have no effect.
+        ``rim_width`` and ``fill`` of :func:`otsil.multiview.combine_velocities`;
+        checked even for one view, where they have no effect.
+    refine : Refiner, optional
+        Called before every step; may return a mesh with new connectivity
+        (see :class:`Refiner`). ``MorphResult.faces`` records the changes.
+    dump : str or Path, optional
+        A folder for one ``iteration_NNNN.npz`` per iteration (see
+        :func:`dump_iteration`), for comparing another implementation against
+        this one; created if missing, refused if it already holds dumps.
 
     Returns
     -------
     MorphResult
     """
     from otsil.data import resolve_mesh
-    from otsil.integrators import make_integrator
-    from otsil.multiview import combine_velocities
+    from otsil.integrators import IntegratorSpec
     from otsil.raster import mask_topology
     from otsil.strategies import make_strategy
 
-    if iterations < 0:
-        raise ValueError(f"iterations must be non-negative, got {iterations}")
+    stop = StopRule(iterations, target_iou, patience, min_delta, callback)
     mesh = source if isinstance(source, Mesh) else resolve_mesh(source)
     mesh = normalize_mesh(mesh) if normalize else mesh
     views = prepare_views(target, camera, resolution, normalize)
-    cameras = [v.camera for v in views]
-    copts = _combine_options(combine_options)
-    strat = make_strategy(strategy, **(strategy_options or {}))
-    integ = make_integrator(integrator, mesh.vertices, mesh.faces, **(integrator_options or {}))
-    keep, topts = _save_rule(save), transport_options or {}
-    topology = mask_topology(mesh.faces)  # the faces never change: classify them once
+    estimate = Estimation(
+        make_strategy(strategy, **(strategy_options or {})), solver,
+        dict(transport_options or {}), combine, _combine_options(combine_options),
+    )  # fmt: skip
+    integ = IntegratorSpec.coerce(integrator, integrator_options).bind(mesh.vertices, mesh.faces)
+    keep, dump_dir = _save_rule(save), _dump_folder(dump)
+    topology = mask_topology(mesh.faces)  # rebuilt only when the faces change
 
     scores = _scores(mesh, views, topology)
     n_t = sum(int(v.mask.sum()) for v in views)
     history = [IterationRecord(0, float(np.mean(scores)), np.nan, 0, n_t, {}, scores)]
-    snapshots, states = {0: mesh.vertices}, [None] * len(views)
-    stopped, message, best, since_best = "iterations", "", history[0].iou, 0
-    bar = _progress(iterations, progress)
+    snapshots, faces, warm = {0: mesh.vertices}, {0: mesh.faces}, [None] * len(views)
+    stopped, message = "iterations", ""
+    bar = _progress(stop.iterations, progress)
     try:
-        for it in range(1, iterations + 1):
-            ests = [
-                strat.velocity(mesh, v.camera, v.target, solver=solver, warm_start=s, **topts)
-                for v, s in zip(views, states, strict=True)
-            ]
-            velocity = combine_velocities(
-                mesh, cameras, [e.velocity for e in ests], combine, **copts
-            )
+        for it in range(1, stop.iterations + 1):
+            new = None if refine is None else _refined(refine(history[-1], mesh))
+            if new is not None:  # new connectivity: rebind all that was built on the faces
+                mesh, warm, topology = new, [None] * len(views), mask_topology(new.faces)
+                integ.reset(mesh.vertices, mesh.faces)
+                faces[it] = mesh.faces
+            est = estimate(mesh, views, warm)
             t0 = time.perf_counter()
-            x = integ.step(velocity) if np.all(np.isfinite(velocity)) else velocity
+            x = integ.step(est.velocity) if np.all(np.isfinite(est.velocity)) else est.velocity
             t1 = time.perf_counter()
+            if dump_dir is not None:
+                dump_iteration(dump_dir / f"iteration_{it:04d}.npz", mesh, est, x, integ)
             if not np.all(np.isfinite(x)):
                 stopped, message = "nan", f"NaN or infinite velocity at iteration {it}"
                 break
-            mesh, states = mesh.with_vertices(x), [e.warm_start for e in ests]
+            t2 = time.perf_counter()
+            mesh, warm = mesh.with_vertices(x), est.warm_starts
             scores = _scores(mesh, views, topology)
-            secs = {
-                **_sum_seconds(ests),
-                "integrate": t1 - t0,
-                "evaluate": time.perf_counter() - t1,
-            }
-            rec = IterationRecord(
-                it, float(np.mean(scores)), sum(e.cost for e in ests),
-                sum(e.n_samples for e in ests), sum(e.n_targets for e in ests), secs, scores,
-            )  # fmt: skip
+            secs = {**est.seconds, "integrate": t1 - t0, "evaluate": time.perf_counter() - t2}
+            rec = IterationRecord(it, float(np.mean(scores)), *est.totals(), secs, scores)
             history.append(rec)
             if keep(it):
                 snapshots[it] = mesh.vertices
             bar.update(1)
             bar.set_postfix(iou=f"{rec.iou:.4f}", s_per_it=f"{sum(secs.values()):.2f}")
-            best, since_best = (
-                (rec.iou, 0) if rec.iou > best + min_delta else (best, since_best + 1)
-            )
-            if callback is not None and callback(rec, mesh):
-                stopped = "callback"
-                break
-            if target_iou is not None and rec.iou >= target_iou:
-                stopped = "target_iou"
-                break
-            if patience is not None and since_best >= patience:
-                stopped = "stalled"
+            reason = stop.reason(history, mesh)
+            if reason is not None:
+                stopped = reason
                 break
     except KeyboardInterrupt:
         stopped, message = "interrupted", f"interrupted after iteration {history[-1].iteration}"
@@ -310,8 +453,58 @@ def morph(
     snapshots[history[-1].iteration] = mesh.vertices
     first = views[0]
     return MorphResult(
-        mesh, snapshots, history, first.mask, first.camera, stopped, message, tuple(views)
+        mesh, snapshots, history, first.mask, first.camera, stopped, message, tuple(views), faces
     )
+
+
+def dump_iteration(path: str | Path, mesh: Mesh, estimate: StepEstimate, new_vertices, integrator):
+    """Write one iteration's inputs and outputs to ``path`` (``.npz``, atomically).
+
+    Arrays: ``vertices`` (V, 3) and ``faces`` (F, 3) the velocity was estimated
+    on; per view k, ``view{k}_velocity`` (V, 3), ``view{k}_cost`` and, for the
+    transport strategies, ``view{k}_positions`` (N, 2) and ``view{k}_masses``
+    (N,) of the samples and ``view{k}_gradient`` (N, 2), the transport
+    gradient ∂W/∂x at the samples; ``velocity`` (V, 3) the combined velocity;
+    ``new_vertices`` (V, 3) after the step; ``integrator_<name>`` the
+    integrator's state after the step (:meth:`otsil.Integrator.state_arrays`).
+    Positions are in each view's pixel units; velocities are descent
+    directions (minus a gradient, up to the lift).
+    """
+    from otsil.io import atomic_path
+
+    arrays = {"vertices": mesh.vertices, "faces": mesh.faces, "velocity": estimate.velocity}
+    for k, e in enumerate(estimate.views):
+        arrays[f"view{k}_velocity"] = e.velocity
+        arrays[f"view{k}_cost"] = np.array(e.cost)
+        if e.samples is not None:
+            arrays[f"view{k}_positions"] = e.samples.positions
+            arrays[f"view{k}_masses"] = e.samples.masses
+        if e.transport is not None:
+            arrays[f"view{k}_gradient"] = e.transport.gradient
+    arrays["new_vertices"] = np.asarray(new_vertices)
+    arrays.update({f"integrator_{k}": v for k, v in integrator.state_arrays().items()})
+    with atomic_path(path, overwrite=False) as tmp:
+        np.savez(tmp, **arrays)
+
+
+def _dump_folder(dump) -> Path | None:
+    if dump is None:
+        return None
+    folder = Path(dump)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"dump folder {folder} is a file; give a folder")
+    if folder.is_dir() and any(folder.glob("iteration_*.npz")):
+        raise ValueError(
+            f"dump folder {folder} already holds iteration dumps; empty it or pick another"
+        )
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def _refined(mesh) -> Mesh | None:
+    if mesh is not None and not isinstance(mesh, Mesh):
+        raise TypeError(f"refine must return an otsil.Mesh or None, got {type(mesh).__name__}")
+    return mesh
 
 
 def _combine_options(options: dict | None) -> dict:

@@ -35,11 +35,8 @@ COMBINE_RULES = ("rim", "facing", "mean")
 
 #: Width σ in pixels of the ``"rim"`` rule's band around each view's silhouette
 #: boundary, at every image size (a band narrower than a pixel would drop
-#: vertices for the outline's pixel quantisation). Measured on Spot from 8 views
-#: at 512² (40 more iterations at 2,562 vertices from the same two-stage
-#: shape-from-silhouettes start): σ = 6, 3, 1.5 px give held-out IoU 0.914,
-#: 0.920, 0.926 and Chamfer distance 0.026, 0.024, 0.023; 0.75 px is no better
-#: than 1.5 (Chamfer 0.0204 against 0.0202 in the three-stage schedule).
+#: vertices for the outline's pixel quantisation). How it was chosen:
+#: ``docs/results.md`` (shape from silhouettes).
 RIM_WIDTH = 1.5
 
 #: Gain β of the ``"rim"`` rule's groove filling (:func:`groove_fill`): 1 moves a
@@ -220,13 +217,9 @@ def combine_velocities(
       afterwards stays where it is, and those grooves are invisible to every
       view. ``groove_fill`` lifts them back to their neighbours (outward only,
       so the free surface is not shrunk); ``fill = 0`` turns it off.
-      Measured on Spot from 8 views at 512² (the shape-from-silhouettes
-      experiment's schedule, σ = 1.5 px): held-out IoU 0.936 → 0.945 and
-      Chamfer distance 0.0224 → 0.0202 with ``fill = 1``; without filling 53%
-      of the recovered surface lay inside the true one. The earlier choice of
-      the rim weight itself (Spot, 8 views at 256², 30 + 60 coarse-to-fine
-      iterations): held-out IoU 0.91 against 0.76 for the ``"facing"`` rule
-      and 0.71 for the plain mean of the normal components (unweighted).
+
+    How the rules and the filling compare: ``docs/results.md`` (shape from
+    silhouettes).
     """
     if len(velocities) == 1:
         return velocities[0]

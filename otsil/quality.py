@@ -140,8 +140,8 @@ def signed_volume(vertices: np.ndarray, faces: np.ndarray, origin=None) -> float
     V = (1/6) Σ_f (a_f − o) · ((b_f − o) × (c_f − o)): the sum of the signed
     volumes of the tetrahedra joining a reference point o to every face. For a
     closed, consistently oriented mesh this is the enclosed volume (positive
-    for outward normals) and does not depend on o. For an open mesh (Suzanne
-    has open eye sockets and separate eyes) it is the volume of the cones from
+    for outward normals) and does not depend on o. For an open mesh (holes,
+    or separate open parts) it is the volume of the cones from
     o to the surface, which changes with o: a ratio of two such values is only
     a rough size indicator, and :class:`MeshQuality` says ``closed=False``.
 

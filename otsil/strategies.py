@@ -458,7 +458,7 @@ class Pixels(Strategy):
     """
 
     name: ClassVar[str] = "pixels"
-    summary: ClassVar[str] = "rendered silhouette pixels, W2 with face sums (otsil's)"
+    summary: ClassVar[str] = "rendered silhouette pixels, W2 with face sums, otsil's"
     lift: str = DEFAULT_LIFT
     resolution: int | tuple[int, int] | None = 256
     p: int = 2
@@ -609,7 +609,7 @@ class PixelsW1(Pixels):
     """
 
     name: ClassVar[str] = "pixels-w1"
-    summary: ClassVar[str] = "rendered silhouette pixels, W1 with face means (the paper's)"
+    summary: ClassVar[str] = "rendered silhouette pixels, W1 with face means, the paper's"
     p: int = 1
     average: Literal["all", "moving", "sum"] = "all"
 

@@ -38,7 +38,7 @@ def test_render_writes_a_mask_the_morph_accepts(tmp_path, capsys):
         (["render", "no_such_mesh.obj", "--out", "x.png"], "no_such_mesh"),
         (["render", "sphere", "--res", "0", "--out", "x.png"], "positive integer"),
         (["render", "sphere", "--view", "sideways", "--out", "x.png"], "invalid choice"),
-        (["morph", "sphere", "blob", "--strategy", "voxels", "--iters", "1"], "unknown strategy"),
+        (["morph", "sphere", "blob", "--strategy", "voxels", "--iters", "1"], "invalid choice"),
         (["morph", "sphere", "blob", "--integrator", "sgd", "--iters", "1"], "unknown integrator"),
         (["frobnicate"], "invalid choice"),
     ],

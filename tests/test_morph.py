@@ -73,7 +73,14 @@ def test_snapshots_and_seconds_per_stage():
     r = morph(shapes.sphere(2), ellipse_mask(), iterations=7, save=3)
     assert sorted(r.snapshots) == [0, 3, 6, 7]
     np.testing.assert_array_equal(r.mesh_at(7).vertices, r.mesh.vertices)
-    assert set(r.history[1].seconds) == {"sample", "transport", "lift", "integrate", "evaluate"}
+    assert set(r.history[1].seconds) == {
+        "sample",
+        "transport",
+        "lift",
+        "combine",
+        "integrate",
+        "evaluate",
+    }
     assert all(v >= 0 for v in r.history[1].seconds.values())
 
 
@@ -143,3 +150,104 @@ def test_history_iou_is_the_full_rasterizers_iou_of_every_mesh(source):
     for rec in r.history:
         full = rasterize(r.mesh_at(rec.iteration), r.camera).mask
         assert rec.iou == iou(full, target)
+
+
+# -- integrators given without a mesh, connectivity changes, oracle dumps --------------
+
+
+def test_integrator_by_name_class_spec_or_unbound_instance_runs_alike():
+    import otsil
+
+    kw = dict(strategy="centroids", iterations=4, save=None)
+    lr = {"lr": 0.03}
+    runs = [
+        morph(shapes.sphere(2), ellipse_mask(), integrator="adam", integrator_options=lr, **kw),
+        morph(shapes.sphere(2), ellipse_mask(), integrator=otsil.Adam, integrator_options=lr, **kw),
+        morph(shapes.sphere(2), ellipse_mask(), integrator=otsil.Adam.spec(lr=0.03), **kw),
+        morph(shapes.sphere(2), ellipse_mask(), integrator=otsil.Adam(lr=0.03), **kw),
+    ]  # fmt: skip
+    for r in runs[1:]:
+        np.testing.assert_array_equal(r.mesh.vertices, runs[0].mesh.vertices)
+    default = morph(shapes.sphere(2), ellipse_mask(), integrator="adam", **kw)  # lr 1e-2
+    assert not np.array_equal(default.mesh.vertices, runs[0].mesh.vertices)
+    with pytest.raises(TypeError, match="no mesh"):
+        otsil.Adam(lr=0.03).step(np.zeros((3, 3)))
+    with pytest.raises(TypeError, match="lambda_"):
+        otsil.Adam.spec(lambda_=3)  # checked when the spec is made, not when the run starts
+    with pytest.raises(ValueError, match="unknown integrator"):
+        morph(shapes.sphere(1), ellipse_mask(), integrator="sgd", iterations=1)
+
+
+def test_refine_hook_subdivides_once_and_the_loop_rebinds_to_the_new_faces():
+    from otsil.mesh import subdivide
+    from otsil.strategies import Centroids
+
+    seen = []
+
+    class Spy(Centroids):  # records the warm start each call receives
+        def velocity(self, mesh, camera, target, **kw):
+            seen.append((mesh.n_faces, kw.get("warm_start") is None))
+            return super().velocity(mesh, camera, target, **kw)
+
+    def refine(record, mesh):
+        return subdivide(mesh) if record.iteration == 3 else None
+
+    start = shapes.sphere(1)
+    target = ellipse_mask()
+    r = morph(start, target, strategy=Spy(), iterations=7, save=(2, 3, 5), refine=refine)
+    f0, f1 = start.n_faces, 4 * start.n_faces
+    assert r.stopped == "iterations" and r.mesh.n_faces == f1
+    assert sorted(r.faces) == [0, 4] and len(r.faces[4]) == f1
+    # iterations 1–3 on the start faces, warm-started after the first; 4–7 on the new ones,
+    # the first of which starts cold
+    assert seen == [(f0, True), (f0, False), (f0, False), (f1, True)] + [(f1, False)] * 3
+    assert r.mesh_at(3).n_faces == f0 and r.mesh_at(5).n_faces == f1
+    # the recorded IoUs are those of the saved meshes with their own faces (the rasterizer's
+    # face topology was rebuilt), measured independently
+    for it in (2, 3, 5, 7):
+        mask = rasterize(r.mesh_at(it), r.camera).mask
+        assert iou(mask, target) == pytest.approx(r.history[it].iou)
+    assert r.iou[-1] > r.iou[0] + 0.1
+    with pytest.raises(TypeError, match="refine must return"):
+        morph(start, target, iterations=2, refine=lambda rec, m: m.vertices)
+
+
+def test_dump_writes_one_file_per_iteration_that_an_independent_recomputation_matches(tmp_path):
+    from otsil.integrators import GradientDescent
+    from otsil.mesh import Mesh
+    from otsil.strategies import vertex_velocity
+
+    target = ellipse_mask()
+    r = morph(
+        shapes.sphere(2), target, strategy="centroids", integrator=GradientDescent.spec(lr=0.5),
+        iterations=3, dump=tmp_path / "dump",
+    )  # fmt: skip
+    files = sorted(p.name for p in (tmp_path / "dump").iterdir())
+    assert files == ["iteration_0001.npz", "iteration_0002.npz", "iteration_0003.npz"]
+    d = np.load(tmp_path / "dump" / "iteration_0001.npz")
+    mesh = Mesh(d["vertices"], d["faces"])
+    np.testing.assert_array_equal(d["vertices"], r.mesh_at(0).vertices)
+    est = vertex_velocity(mesh, r.camera, target, "centroids")  # iteration 1 starts cold
+    np.testing.assert_allclose(d["view0_velocity"], est.velocity, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(d["velocity"], d["view0_velocity"])  # one view
+    centroids = mesh.vertices[mesh.faces].mean(axis=1)
+    np.testing.assert_allclose(d["view0_positions"], r.camera.project(centroids)[0], atol=1e-9)
+    np.testing.assert_allclose(d["view0_masses"], 1 / mesh.n_faces)
+    np.testing.assert_allclose(d["view0_gradient"], est.transport.gradient, rtol=1e-12, atol=1e-15)
+    assert float(d["view0_cost"]) == pytest.approx(r.history[1].cost, rel=1e-12)
+    # gradient descent: x₁ = x₀ + lr · v, which is also the integrator's state
+    np.testing.assert_allclose(d["new_vertices"], d["vertices"] + 0.5 * d["velocity"], atol=1e-15)
+    np.testing.assert_array_equal(d["integrator_positions"], d["new_vertices"])
+    d2 = np.load(tmp_path / "dump" / "iteration_0002.npz")
+    np.testing.assert_array_equal(d2["vertices"], d["new_vertices"])
+    with pytest.raises(ValueError, match="already holds iteration dumps"):
+        morph(shapes.sphere(1), target, iterations=1, dump=tmp_path / "dump")
+
+
+def test_dump_holds_the_large_steps_moments_and_no_transport_for_the_baseline(tmp_path):
+    morph(
+        shapes.sphere(1), ellipse_mask(), strategy="diffrast", iterations=1, dump=tmp_path,
+    )  # fmt: skip
+    d = np.load(tmp_path / "iteration_0001.npz")
+    assert {"integrator_u", "integrator_m1", "integrator_m2", "view0_cost"} <= set(d.files)
+    assert "view0_gradient" not in d.files and "view0_positions" not in d.files
