@@ -16,11 +16,13 @@ from otsil.diffrast import (
     silhouette_loss_and_gradient,
 )
 from otsil.distribution import coarsen_mask, coarsen_points, mask_to_points
+from otsil.estimator import VelocityEstimator
 from otsil.integrators import (
     INTEGRATORS,
     Adam,
     GradientDescent,
     Integrator,
+    IntegratorSpec,
     LargeSteps,
     large_steps_matrix,
     make_integrator,
@@ -39,7 +41,7 @@ from otsil.mesh import (
     vertex_face_adjacency,
 )
 from otsil.metrics import iou
-from otsil.morph import IterationRecord, MorphResult, morph
+from otsil.morph import IterationRecord, MorphResult, Refiner, StopRule, morph
 from otsil.raster import (
     Fragments,
     MaskTopology,
@@ -85,6 +87,7 @@ __all__ = [
     "GradientDescent",
     "INTEGRATORS",
     "Integrator",
+    "IntegratorSpec",
     "MassReduction",
     "IterationRecord",
     "LargeSteps",
@@ -94,13 +97,16 @@ __all__ = [
     "PixelsW1",
     "PixelsW2",
     "Raster",
+    "Refiner",
     "STRATEGIES",
     "Samples",
+    "StopRule",
     "Strategy",
     "Target",
     "TransportConvergenceWarning",
     "TransportResult",
     "VelocityEstimate",
+    "VelocityEstimator",
     "Vertices",
     "antialias",
     "antialias_backward",

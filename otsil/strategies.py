@@ -157,7 +157,7 @@ class Strategy:
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
-        if cls.name:
+        if cls.__dict__.get("name"):  # its own name: a subclass that inherits one is not listed
             register(cls)
 
     def prepare_target(self, target, camera: Camera) -> Target:

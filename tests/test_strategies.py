@@ -587,3 +587,10 @@ def test_registry_lists_every_estimator_and_a_new_strategy_is_one_class():
         assert isinstance(make_strategy(Origin), Origin)
     finally:
         del STRATEGIES["test-origin"]
+
+
+def test_a_subclass_that_keeps_its_parents_name_does_not_replace_it_in_the_registry():
+    class Tweaked(Centroids):
+        pass
+
+    assert STRATEGIES["centroids"] is Centroids and Tweaked.name == "centroids"
