@@ -184,10 +184,12 @@ class Camera:
     # -- projection -----------------------------------------------------------
     @property
     def width(self) -> int:
+        """Image width W in pixels."""
         return self.resolution[0]
 
     @property
     def height(self) -> int:
+        """Image height H in pixels."""
         return self.resolution[1]
 
     def to_camera(self, points) -> np.ndarray:

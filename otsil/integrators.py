@@ -121,6 +121,7 @@ class Integrator(ABC):
 
     @property
     def n_vertices(self) -> int:
+        """Number of vertices V (0 while unbound)."""
         return 0 if self._x is None else len(self._x)
 
     def _require_mesh(self) -> None:

@@ -97,10 +97,12 @@ class Mesh:
 
     @property
     def n_vertices(self) -> int:
+        """Number of vertices V."""
         return len(self.vertices)
 
     @property
     def n_faces(self) -> int:
+        """Number of triangles F."""
         return len(self.faces)
 
     def with_vertices(self, vertices: np.ndarray) -> Mesh:

@@ -1,8 +1,11 @@
 """Shape metamorphosis: alternate velocity estimation and integration (paper §3).
 
-Each iteration estimates a vertex velocity by transporting the source's
-samples to the target silhouette and lifting the result (Eq. 7), hands it to
-an integrator (§3.3), and measures the IoU of the new silhouette.
+Each iteration of :func:`morph` may first change the mesh's connectivity (a
+:class:`Refiner`), then estimates a vertex velocity for every view by
+transporting the source's samples to the target silhouette and lifting the
+result (Eq. 7; :class:`Estimation`), combines the views, hands the velocity
+to an integrator (§3.3), measures the IoU of the new silhouette(s) and checks
+the :class:`StopRule`. Each stage of :data:`STAGES` is timed (wall seconds).
 """
 
 from __future__ import annotations
@@ -39,7 +42,23 @@ IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".gif", ".we
 
 @dataclass(frozen=True)
 class IterationRecord:
-    """One row of a morph's history (iteration 0 is the start, before any step)."""
+    """One row of a morph's history (iteration 0 is the start, before any step).
+
+    Attributes
+    ----------
+    iteration : int
+    iou : float
+        Intersection over union of the silhouette after the step with the
+        target, the mean over views.
+    cost : float
+        The estimators' objective before the step, summed over views (NaN at 0).
+    n_samples, n_targets : int
+        Source samples and target points, summed over views.
+    seconds : dict
+        Wall seconds per stage of :data:`STAGES`.
+    view_iou : tuple of float
+        The IoU of each view.
+    """
 
     iteration: int
     iou: float
@@ -50,6 +69,7 @@ class IterationRecord:
     view_iou: tuple[float, ...] = ()
 
     def row(self) -> dict[str, Any]:
+        """A flat dict for tables: ``seconds_<stage>`` per stage, ``iou_view<k>`` per view."""
         d = asdict(self)
         secs, views = d.pop("seconds"), d.pop("view_iou")
         d.update({f"seconds_{k}": secs.get(k, 0.0) for k in STAGES})
@@ -96,6 +116,7 @@ class MorphResult:
 
     @property
     def iou(self) -> np.ndarray:
+        """IoU per iteration, iteration 0 first."""
         return np.array([r.iou for r in self.history])
 
     def mesh_at(self, iteration: int) -> Mesh:
@@ -105,6 +126,7 @@ class MorphResult:
         return Mesh(self.snapshots[iteration], faces)
 
     def rows(self) -> list[dict[str, Any]]:
+        """:meth:`IterationRecord.row` of every iteration."""
         return [r.row() for r in self.history]
 
 
@@ -260,6 +282,7 @@ class StepEstimate:
 
     @property
     def warm_starts(self) -> list:
+        """Each view's ``warm_start`` for the next iteration."""
         return [e.warm_start for e in self.views]
 
     def totals(self) -> tuple[float, int, int]:

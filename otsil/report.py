@@ -28,6 +28,7 @@ __all__ = [
 
 
 def snapshot_name(iteration: int) -> str:
+    """File name of the mesh saved at ``iteration`` (``mesh_0010.obj``)."""
     return f"mesh_{iteration:04d}.obj"
 
 

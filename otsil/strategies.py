@@ -91,6 +91,7 @@ class Samples:
 
     @property
     def n(self) -> int:
+        """Number of samples N."""
         return len(self.positions)
 
 
@@ -283,6 +284,7 @@ class Vertices(Strategy):
         _check_cell(self.relative_blur, "relative_blur", "")
 
     def sample(self, mesh: Mesh, camera: Camera) -> Samples:
+        """The projected vertices, mass 1/V each, and the block-diagonal lift (Eq. 11–12)."""
         v = mesh.vertices
         uv, _ = camera.project(v)
         n = len(v)
@@ -344,6 +346,7 @@ class Centroids(Strategy):
         _check_cell(self.relative_blur, "relative_blur", "")
 
     def sample(self, mesh: Mesh, camera: Camera) -> Samples:
+        """The projected face centroids, their masses, and the lift of Eq. 14."""
         v, f = mesh.vertices, mesh.faces
         n_f, n_v = len(f), len(v)
         centroids = (v[f[:, 0]] + v[f[:, 1]] + v[f[:, 2]]) / 3  # as v[f].mean(1), 2x faster
