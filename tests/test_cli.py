@@ -153,3 +153,15 @@ def test_morph_from_a_views_file(tmp_path, capsys):
     (tmp_path / "bad.json").write_text('{"views": [{"eye": [0, 0, 3]}]}')
     code, _, err = run(capsys, "morph", "sphere", "--views", str(tmp_path / "bad.json"))
     assert code == 2 and "needs at least 'mask' and 'eye'" in err
+
+
+def test_morph_dump_writes_one_npz_per_iteration(tmp_path, capsys):
+    import numpy as np
+
+    dump = tmp_path / "dump"
+    argv = ["morph", "sphere", "blob", "--res", "64", "--iters", "2", "--quiet"]
+    code, _, _ = run(capsys, *argv, "--out", str(tmp_path / "o"), "--dump", str(dump))
+    assert code == 0
+    assert sorted(p.name for p in dump.iterdir()) == ["iteration_0001.npz", "iteration_0002.npz"]
+    d = np.load(dump / "iteration_0002.npz")
+    assert d["velocity"].shape == d["vertices"].shape == d["new_vertices"].shape
