@@ -142,7 +142,7 @@ def test_animate_mistakes_give_one_line(tmp_path, capsys):
     for args, message in [
         (["no_such_mesh.obj", str(edited)], "no_such_mesh"),
         (["sphere", str(tmp_path / "nope.png")], "nope.png"),
-        (["sphere", str(edited), "--strategy", "voxels"], "unknown strategy"),
+        (["sphere", str(edited), "--strategy", "voxels"], "invalid choice"),
         (["sphere", str(edited), "--integrator", "sgd"], "unknown integrator"),
         (["sphere", str(edited), "--fps", "0"], "positive integer"),
     ]:
