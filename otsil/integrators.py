@@ -31,7 +31,6 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Any, Literal
 
 import numpy as np
@@ -557,7 +556,7 @@ class IntegratorSpec:
     def __post_init__(self):
         if not (isinstance(self.kind, type) and issubclass(self.kind, Integrator)):
             raise TypeError(f"kind must be an Integrator class, got {self.kind!r}")
-        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+        object.__setattr__(self, "options", dict(self.options))  # a copy (picklable)
         self.kind(**self.options)  # an unbound build checks every option, with no mesh
 
     @classmethod

@@ -251,3 +251,23 @@ def test_dump_holds_the_large_steps_moments_and_no_transport_for_the_baseline(tm
     d = np.load(tmp_path / "iteration_0001.npz")
     assert {"integrator_u", "integrator_m1", "integrator_m2", "view0_cost"} <= set(d.files)
     assert "view0_gradient" not in d.files and "view0_positions" not in d.files
+
+
+def test_stop_rule_on_made_up_histories():
+    from otsil.morph import IterationRecord, StopRule
+
+    def hist(ious):
+        return [IterationRecord(k, v, 0.0, 0, 0) for k, v in enumerate(ious)]
+
+    mesh = shapes.sphere(0)
+    stall = StopRule(patience=2, min_delta=0.01)
+    assert stall.reason(hist([0.5, 0.6, 0.605]), mesh) is None  # one iteration without gain
+    assert stall.reason(hist([0.5, 0.6, 0.605, 0.609]), mesh) == "stalled"  # 0.009 < 0.01
+    assert stall.reason(hist([0.5, 0.6, 0.605, 0.611]), mesh) is None  # 0.011 > 0.01
+    assert StopRule(target_iou=0.9).reason(hist([0.5, 0.9]), mesh) == "target_iou"
+    assert StopRule(target_iou=0.9).reason(hist([0.5, 0.89]), mesh) is None
+    calls = []
+    rule = StopRule(target_iou=0.5, callback=lambda rec, m: calls.append(rec.iteration) or True)
+    assert rule.reason(hist([0.1, 0.7]), mesh) == "callback" and calls == [1]  # callback first
+    with pytest.raises(ValueError, match="non-negative"):
+        StopRule(iterations=-1)
