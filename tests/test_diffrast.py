@@ -417,7 +417,13 @@ def test_translated_target_any_direction(dx, dy, orthographic):
 
 
 def test_strategy_is_registered_and_returns_minus_the_gradient():
+    from otsil.estimator import VelocityEstimator
+    from otsil.strategies import Strategy
+
     assert STRATEGIES["diffrast"] is DiffRast
+    # an estimator, not a transport strategy: no sample() that cannot sample
+    assert isinstance(DiffRast(), VelocityEstimator) and not isinstance(DiffRast(), Strategy)
+    assert not hasattr(DiffRast(), "sample")
     mesh, cam = random_mesh_view(3, res=40)
     target = rasterize(shapes.box((1.2, 0.9, 1.0)), cam).mask
     est = DiffRast().velocity(mesh, cam, Target.from_mask(target))
