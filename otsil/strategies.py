@@ -250,9 +250,11 @@ def image_velocity(gradient: np.ndarray, masses: np.ndarray, p: int, lift: str) 
     return -g * scale[:, None]
 
 
-#: Transport options of the point strategies: the auto solver bins the samples and
-#: stops its ε-scaling early (see :class:`Centroids`); other solvers take neither.
-_POINT_OPTIONS = {"auto": {"source_cell": "source_cell", "relative_blur": "relative_blur"}}
+#: Transport options of the point strategies: the multiscale solver (also as picked by
+#: "auto") bins the samples and stops its ε-scaling early (see :class:`Centroids`);
+#: the dense solvers take neither.
+_MULTISCALE_OPTIONS = {"source_cell": "source_cell", "relative_blur": "relative_blur"}
+_POINT_OPTIONS = {"auto": _MULTISCALE_OPTIONS, "multiscale": _MULTISCALE_OPTIONS}
 
 
 @dataclass(frozen=True)
