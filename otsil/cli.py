@@ -258,6 +258,17 @@ def cmd_animate(args: argparse.Namespace) -> int:
     return _exit_status(result)
 
 
+def cmd_studio(args: argparse.Namespace) -> int:
+    from otsil.studio import make_server, serve
+
+    if not 0 <= args.port <= 65535:
+        raise ValueError(f"--port must be 0 (any free port) to 65535, got {args.port}")
+    mesh = _load_source(args.mesh, not args.no_normalize)
+    server = make_server(mesh, args.res, host=args.host, port=args.port, name=Path(args.mesh).stem)
+    serve(server)
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from otsil.demo import run_demo
 
@@ -392,6 +403,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="write into an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=cmd_animate)
+
+    p = sub.add_parser("studio", help="edit a silhouette in the browser and watch the mesh follow")
+    p.add_argument("mesh", help="the mesh to animate (file or registry name)")
+    p.add_argument("--port", type=int, default=8765, help="port to listen on (0: any free one)")
+    p.add_argument("--res", type=_positive_int, default=256, help="silhouette size in pixels")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1: this machine only)",
+    )
+    p.add_argument("--no-normalize", action="store_true", help="use the mesh as stored")
+    p.set_defaults(run=cmd_studio)
 
     p = sub.add_parser("demo", help="run the main job on built-in shapes, offline")
     p.add_argument("--out", default="otsil-demo", help="output folder (default: otsil-demo)")
