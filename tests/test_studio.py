@@ -50,14 +50,19 @@ def png(array) -> bytes:
     return buf.getvalue()
 
 
-def right_arm_box(mask):
-    """A box around the limb on the image's right, from the mask: the columns right of the torso."""
-    cols = np.flatnonzero(mask.any(axis=0))
+def right_arm_box(mask, pad: float = 2.0):
+    """The box a user drags around the arm on the image's right (x0, y0, x1, y1), from the mask.
+
+    Right of the torso's edge the silhouette falls into the arm and a leg; the arm is the
+    piece that reaches furthest right.
+    """
+    from scipy.ndimage import find_objects, label
+
     widths = mask.sum(axis=0)
-    torso = np.flatnonzero(widths > 0.5 * widths.max())  # the columns through the legs and torso
-    x0 = torso.max() + 2
-    rows = np.flatnonzero(mask[:, x0:].any(axis=1))
-    return [float(x0), float(rows.min() - 1), float(cols.max() + 2), float(rows.max() + 2)]
+    x0 = int(np.flatnonzero(widths > 0.5 * widths.max()).max()) + 2  # right of torso and legs
+    pieces, _ = label(mask[:, x0:])
+    rows, cols = max(find_objects(pieces), key=lambda s: s[1].stop)
+    return [float(x0), rows.start - pad, x0 + cols.stop + pad, rows.stop + pad]
 
 
 # ---------------------------------------------------------------------- page and request checks
@@ -288,7 +293,7 @@ def test_a_short_follow_streams_frames_and_the_downloads_are_valid(client, puppe
     assert started["options"] == {**FollowOptions().to_json(), "iterations": 4}
     events = client.events()
     names = [n for n, _ in events]
-    assert names == ["frame", "progress", "frame", "progress", "frame", "done"]
+    assert names == ["frame", "frame", "frame", "progress", "frame", "done"]
     assert [d["iteration"] for _, d in events[:-1]] == [0, 1, 2, 3, 4]
     first = events[0][1]
     assert first["iou"] == pytest.approx(iou(original, edited))
@@ -300,7 +305,7 @@ def test_a_short_follow_streams_frames_and_the_downloads_are_valid(client, puppe
     red = (frame[..., 0] > 180) & (frame[..., 1] < 80)  # the edited outline
     assert red.sum() > RES
     done = events[-1][1]
-    assert done["stopped"] == "iterations" and done["iteration"] == 4 and done["frames"] == 3
+    assert done["stopped"] == "iterations" and done["iteration"] == 4 and done["frames"] == 4
     # downloads: the mask, the final mesh, the animation
     status, headers, body = client.get("/api/download/mask.png")
     assert status == 200 and "attachment" in headers["content-disposition"]
@@ -316,7 +321,7 @@ def test_a_short_follow_streams_frames_and_the_downloads_are_valid(client, puppe
     import imageio.v3 as iio
 
     gif = iio.imread(body, index=None, extension=".gif")
-    assert gif.shape[0] == 3 and gif.shape[1:3] == (RES, RES)
+    assert gif.shape[0] == 4 and gif.shape[1:3] == (RES, RES)
 
 
 def test_one_run_at_a_time_and_stop_keeps_what_is_done(client):
@@ -328,7 +333,7 @@ def test_one_run_at_a_time_and_stop_keeps_what_is_done(client):
     assert status == 409  # nothing final yet
 
     def stop_after_two(name, data):
-        if name == "progress" and data["iteration"] >= 2:
+        if name in ("frame", "progress") and data["iteration"] >= 2:
             client.ok("POST", "/api/stop")
 
     events = client.events(stop_after_two)

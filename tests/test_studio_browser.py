@@ -119,7 +119,7 @@ def test_drag_follow_download_in_chromium(tmp_path):
             browser.find_element(By.ID, "follow").click()
             done = wait_for(browser, "window.studio.done", 90)
             assert done["stopped"] == "iterations" and done["iteration"] == 4
-            assert browser.execute_script("return window.studio.frames;") == 3
+            assert browser.execute_script("return window.studio.frames;") == 4
             src = browser.find_element(By.ID, "frame").get_attribute("src")
             assert src.startswith("data:image/png;base64,")
             curve = browser.execute_script("return window.studio.iou.length;")

@@ -357,8 +357,10 @@ class Run:
     """A morph of ``mesh`` to ``target`` in a worker thread, its events kept for any listener.
 
     Events are ``(name, data)`` pairs: ``"frame"`` (iteration, IoU, IoU in the
-    edited region, a base64 PNG of the shaded mesh with the target outline),
-    ``"progress"`` (iteration and IoUs, every iteration), then one ``"done"``
+    edited region, a base64 PNG of the shaded mesh with the target outline) at
+    the start, after the first step (so the page shows motion at once), every
+    ``save_every`` iterations and at the end; ``"progress"`` (iteration and IoUs)
+    at the other iterations; then one ``"done"``
     (why it stopped) or ``"failed"`` (a message). :meth:`stop` ends the run after
     the current iteration, keeping what is done (the morph's ``callback``
     returns True; the worker installs no signal handler).
@@ -409,7 +411,7 @@ class Run:
             "iou": float(iou),
             "region_iou": region_iou(mask, self.target, self.region),
         }
-        if frame or iteration % self.options.save_every == 0:
+        if frame or iteration == 1 or iteration % self.options.save_every == 0:
             from otsil.render import overlay_outline, shade
 
             img = overlay_outline(shade(mesh, self.camera), self.target)

@@ -167,14 +167,16 @@ function preview(edit) {
   previewBusy = true;
   const next = previewNext;
   previewNext = null;
+  let address = null;
   call("/api/preview", next)
-    .then((blob) => loadImage(URL.createObjectURL(blob)))
+    .then((blob) => loadImage((address = URL.createObjectURL(blob))))
     .then((img) => {
       if (studio.drag) images.preview = tinted(img, EDITED_RGBA);
       draw();
     })
     .catch((err) => message(err.message))
     .finally(() => {
+      if (address) URL.revokeObjectURL(address);
       previewBusy = false;
       if (previewNext && studio.drag) preview(previewNext);
     });
@@ -365,8 +367,8 @@ function plotIou() {
     g.beginPath(); g.moveTo(left, y(v)); g.lineTo(w - right, y(v)); g.stroke();
     g.fillText(v.toFixed(2), 2, y(v) + 4);
   }
-  g.fillText("iteration", w - right - 50, h - 4);
-  g.fillText(String(n), x(n) - 16, h - 4);
+  g.fillStyle = "#667";
+  g.fillText(`iterations 0 to ${n}`, w - right - 100, h - 4);
   const line = (pts, colour) => {
     g.strokeStyle = colour;
     g.lineWidth = 2;
