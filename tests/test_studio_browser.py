@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 import pytest
+from test_studio import right_arm_box
 
 from otsil import data, normalize
 from otsil.io import load_mesh
@@ -112,6 +113,24 @@ def test_drag_follow_download_in_chromium(tmp_path):
             assert changed.sum() > 20 and session.n_edits == 1
             rows = np.flatnonzero(changed.any(axis=1))
             assert rows.min() < handles[k][1] - 6  # the outline went up where it was dragged
+
+            # rotate a part: box the left arm, then turn the handle about the proposed pivot
+            browser.find_element(By.CSS_SELECTOR, "input[value=rotate]").click()
+            before = session.edited
+            x0, y0, x1, y1 = right_arm_box(before[:, ::-1])  # the arm on the image's left
+            x0, x1 = RES - x1, RES - x0
+            drag(browser, editor, (x0 * scale, y0 * scale), (x1 * scale, y1 * scale))
+            wait_for(browser, "window.studio.selection && window.studio.selection.arm", 30)
+            sel = browser.execute_script("return window.studio.selection;")
+            (px, py), (ax, ay) = sel["pivot"], sel["arm"]
+            assert x1 - 3 <= px <= x1 and y0 <= py <= y1  # the seam: the box's edge at the shoulder
+            # drag the handle a quarter turn clockwise on screen: the left arm goes up
+            hx, hy = px + ax, py + ay
+            drag(browser, editor, (hx * scale, hy * scale), ((px - ay) * scale, (py + ax) * scale))
+            wait_for(browser, "window.studio.selection === null", 30)  # committed
+            assert session.n_edits == 2
+            turned = session.edited ^ before
+            assert turned[: int(py) - 5, : int(px)].sum() > 20  # foreground above the shoulder
 
             iterations = browser.find_element(By.ID, "iterations")
             iterations.clear()
