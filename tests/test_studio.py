@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -389,3 +390,32 @@ def test_the_cli_refuses_bad_settings_in_one_line(argv, capsys):
     assert status == 2
     err = capsys.readouterr().err
     assert err.startswith("otsil") and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="sends SIGINT to a child process (POSIX)")
+def test_the_cli_serves_until_ctrl_c():
+    import signal
+    import subprocess
+    import urllib.request
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "otsil", "studio", "sphere", "--port", "0", "--res", "32"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        # Ctrl-C must reach it even when the runner was started with SIGINT ignored
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("otsil studio: open http://127.0.0.1:"), line
+        url = line.split()[3]
+        with urllib.request.urlopen(url, timeout=30) as page:
+            assert page.status == 200 and b"studio.js" in page.read()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0 and err == "" and "closing" in out

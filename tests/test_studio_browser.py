@@ -154,6 +154,14 @@ def test_drag_follow_download_in_chromium(tmp_path):
             assert np.array_equal(mesh.faces, puppet.faces)
             assert np.abs(mesh.vertices - puppet.vertices).max() > 0
             assert np.allclose(mesh.vertices, session.run.final.vertices)
+            # a bad upload: the server's message shows on the page, the mask stays
+            from PIL import Image
+
+            Image.new("L", (RES + 1, RES), 255).save(tmp_path / "wrong.png")
+            browser.find_element(By.ID, "upload").send_keys(str(tmp_path / "wrong.png"))
+            shown = wait_for(browser, "document.getElementById('message').textContent", 30)
+            assert f"{RES + 1}x{RES} pixels" in shown and "wrong.png" in shown
+            assert session.n_edits == 2
             browser.save_screenshot(str(tmp_path / "studio.png"))
             assert (tmp_path / "studio.png").stat().st_size > 10_000
     finally:
