@@ -40,6 +40,19 @@ from otsil.mesh import (
 )
 from otsil.metrics import iou
 from otsil.morph import IterationRecord, MorphResult, morph
+from otsil.ot import (
+    DualPotentials,
+    MassReduction,
+    MultiscaleState,
+    TransportConvergenceWarning,
+    TransportResult,
+    choose_solver,
+    common_mass_reduction,
+    plan_gradient,
+    solve_multiscale,
+    transport,
+    transport_w1,
+)
 from otsil.raster import (
     Fragments,
     MaskTopology,
@@ -64,14 +77,6 @@ from otsil.strategies import (
     make_strategy,
     vertex_velocity,
 )
-from otsil.transport import (
-    DualPotentials,
-    TransportConvergenceWarning,
-    TransportResult,
-    plan_gradient,
-    transport,
-)
-from otsil.w1 import MassReduction, common_mass_reduction, transport_w1
 
 __version__ = "0.1.0"
 
@@ -86,6 +91,7 @@ __all__ = [
     "INTEGRATORS",
     "Integrator",
     "MassReduction",
+    "MultiscaleState",
     "IterationRecord",
     "LargeSteps",
     "Mesh",
@@ -107,6 +113,7 @@ __all__ = [
     "atomic_path",
     "backproject",
     "backprojection_matrices",
+    "choose_solver",
     "coarsen_mask",
     "coarsen_points",
     "common_mass_reduction",
@@ -137,6 +144,7 @@ __all__ = [
     "save_mesh",
     "shapes",
     "silhouette_loss_and_gradient",
+    "solve_multiscale",
     "subdivide",
     "transport",
     "transport_w1",

@@ -182,7 +182,7 @@ class Strategy:
         **transport_options,
     ) -> VelocityEstimate:
         """Sample, transport to ``target``, lift: Eq. 7 for one view."""
-        from otsil.transport import transport
+        from otsil.ot import transport
 
         y, b = _target_distribution(target)
         t0 = time.perf_counter()
@@ -535,7 +535,7 @@ class Pixels(Strategy):
         same grid and interior pixels of the overlap coincide exactly.
         """
         from otsil.distribution import coarsen_mask
-        from otsil.transport import transport
+        from otsil.ot import transport
 
         t = Target.coerce(target)
         scale = self._scale(camera, self._render_camera(camera))

@@ -1,4 +1,4 @@
-"""Compiled loops of the multiscale solver's refinement (see :mod:`otsil.multiscale`).
+"""Compiled loops of the multiscale solver's refinement (see :mod:`otsil.ot.multiscale`).
 
 Carrying a truncated kernel one grid level down touches every candidate pair
 a few times: its cost, its kernel value, its row and column sums and maxima,
@@ -14,13 +14,20 @@ Conventions: a pattern is CSR (``ptr``, ``cols``), the cost of a pair is
 before ``exp`` (a guard: well-scaled potentials keep it ≲ 10), and a pair is
 *kept* when its weight ``a_i K_ij b_j`` is at least ``cut`` times its row's or
 its column's largest, with strictly positive masses ``a``, ``b`` (see
-``multiscale._positive``).
+``otsil.ot.multiscale._positive``).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+try:
+    from numba import njit
+except ImportError as e:  # a hard dependency: say what to install, never fall back silently
+    raise ImportError(
+        "otsil's multiscale transport solver needs numba, which is not installed: "
+        "pip install 'numba>=0.60'"
+    ) from e
 
 __all__ = ["grid_cells", "group_by", "prune", "refine_pairs", "refine_source_pairs"]
 
@@ -35,6 +42,16 @@ def _row_counts(ptr, s_ptr):
         span = ptr[big + 1] - ptr[big]
         for i in range(s_ptr[big], s_ptr[big + 1]):
             out[i + 1] = out[i] + span
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _row_of_entries(ptr):
+    """The row of each entry of a CSR pattern."""
+    out = np.empty(ptr[-1], dtype=np.int64)
+    for i in range(len(ptr) - 1):
+        for k in range(ptr[i], ptr[i + 1]):
+            out[k] = i
     return out
 
 
@@ -182,7 +199,7 @@ def prune(ptr, cols, cost, w, ncols: int, cut: float):
     return _compact(ptr, cols, cost, w, rmax, cmax, cut)
 
 
-def refine_pairs(ptr, cols, s_ptr, t_ptr, src, f, coarse, gc, tgt, g, eps, p, cut_mid, cut):
+def refine_pairs(ptr, cols, s_ptr, t_ptr, src, tgt, *, f, coarse, gc, g, eps, p, cut_mid, cut):
     """Both sides one level down: the fine pattern, its costs, and the c-transform sums.
 
     Each fine source point ``i`` (a child of coarse source ``I``: ``s_ptr``)
@@ -204,7 +221,7 @@ def refine_pairs(ptr, cols, s_ptr, t_ptr, src, f, coarse, gc, tgt, g, eps, p, cu
     np.exp(s, out=s)
     w = bcw[mcols]
     w *= s
-    w *= aw[np.repeat(np.arange(len(f)), np.diff(mptr))]
+    w *= aw[_row_of_entries(mptr)]
     keep = _kept(mptr, mcols, w, *_maxima(mptr, mcols, w, len(gc)), cut_mid)
     fptr, fcols, cost, kern = _expand(mptr, mcols, keep, t_ptr, x0, x1, f, y0, y1, g, inv_eps, p)
     del mptr, mcols, w, keep
@@ -214,7 +231,7 @@ def refine_pairs(ptr, cols, s_ptr, t_ptr, src, f, coarse, gc, tgt, g, eps, p, cu
     return out_ptr, out_cols, out_rows, out_cost, rsum, csum
 
 
-def refine_source_pairs(ptr, cols, s_ptr, src, f, coarse, gc, eps, p, cut):
+def refine_source_pairs(ptr, cols, s_ptr, src, coarse, *, f, gc, eps, p, cut):
     """The source side one level down against the same target cells.
 
     Each fine source point takes its parent's partners; returns the pattern
