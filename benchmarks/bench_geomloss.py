@@ -106,7 +106,7 @@ CONFIGS = [
 
 def otsil_blur() -> float:
     """otsil's default blur σ in pixels (ε = σ² pixel² at p = 2)."""
-    from otsil.multiscale import solve_multiscale
+    from otsil.ot import solve_multiscale
 
     return float(inspect.signature(solve_multiscale).parameters["blur"].default)
 

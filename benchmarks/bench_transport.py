@@ -89,7 +89,7 @@ PROBLEMS = [
     "px_px_512",
     "px_px_1024",
 ]
-# p = 1 at 512² (``"px_px_512_p1"``) is left out by default: it is served by ``otsil.w1``;
+# p = 1 at 512² (``"px_px_512_p1"``) is left out by default: it is served by ``otsil.ot.w1``;
 # pass it with --problems to time the multiscale Sinkhorn at p = 1.
 
 #: Iterations whose transport time the loop row takes the median of.
@@ -107,7 +107,7 @@ def _gradient_exact(x, y, plan, p):
     a = plan.sum(1)
     if p == 2:
         return 2 * (a[:, None] * x - plan @ y)
-    from otsil.transport import plan_gradient
+    from otsil.ot import plan_gradient
 
     return plan_gradient(x, y, plan, p)[0]
 
@@ -142,7 +142,7 @@ def run_one(name, solver):
     b = np.full(len(y), 1 / len(y))
     out = {}
     if solver.startswith("auto") or solver == "reference_finest":
-        from otsil.multiscale import solve_multiscale
+        from otsil.ot import solve_multiscale
 
         kw = {
             "auto": {},
@@ -252,7 +252,7 @@ def main():
             rows.append(row)
             print(row, flush=True)
     lines = [
-        "Multiscale OT (`otsil.multiscale.solve_multiscale`, the `auto` solver) vs POT, p as "
+        "Multiscale OT (`otsil.ot.multiscale.solve_multiscale`, the `auto` solver) vs POT, p as "
         "stated, positions in pixels. Reference: `emd` = POT exact on the full "
         "sets; `reference_finest` = the multiscale solver at blur 0.5 px, tol 1e-3. `cos` is "
         "the gradient cosine after a 1.5 px Gaussian on the pixel grid (raw for the warm row, "

@@ -12,7 +12,7 @@ Problems (deterministic):
 Each (problem, solver) runs in its own subprocess so that peak memory (``ru_maxrss``)
 is that run's alone. Solvers: ``w1`` = ``otsil.transport(p=1, solver="auto")``;
 ``emd`` = POT ``ot.emd`` on the full dense problem (only where it fits);
-``reference`` = ``otsil.w1.transport_w1`` with no coarse nodes (``kappa=inf``) and
+``reference`` = ``otsil.ot.w1.transport_w1`` with no coarse nodes (``kappa=inf``) and
 full pricing of every pair at every level: the sparse network simplex's solution is
 then certified optimal (all N·M reduced costs ≥ −1e-9·diameter), i.e. exact W1.
 Cost errors are relative to the reference; gradients are compared after splatting
@@ -104,12 +104,12 @@ def run_one(name, solver):
     cpu0 = ru.ru_utime + ru.ru_stime
     t = time.perf_counter()
     if solver == "w1":
-        from otsil.transport import transport
+        from otsil.ot import transport
 
         r = transport(x, a, y, b, p=1, solver="auto")
         out = dict(cost=r.cost, grad=r.gradient.tolist(), solver=r.solver, error=r.error)
     elif solver == "reference":
-        from otsil.w1 import transport_w1
+        from otsil.ot import transport_w1
 
         r = transport_w1(x, a, y, b, kappa=np.inf, full_pricing_entries=10**15)
         out = dict(cost=r.cost, grad=r.gradient.tolist(), solver=r.solver, error=r.error)
@@ -117,7 +117,7 @@ def run_one(name, solver):
         import ot
         from scipy.spatial.distance import cdist
 
-        from otsil.transport import plan_gradient
+        from otsil.ot import plan_gradient
 
         a_ = np.full(len(x), 1 / len(x)) if a is None else a
         b_ = np.full(len(y), 1 / len(y)) if b is None else b
@@ -189,7 +189,7 @@ def main():
     body = "\n".join(
         [
             "W1 (p = 1, the paper's pixel strategy): `otsil.transport(p=1, solver='auto')` "
-            "(common-mass reduction + adaptive multiscale exact solves, `otsil.w1`) vs POT "
+            "(common-mass reduction + adaptive multiscale exact solves, `otsil.ot.w1`) vs POT "
             "`ot.emd` on the full dense problem where it fits. Reference: `transport_w1` "
             "with no coarse nodes and every pair priced (certified exact W1). Time: median "
             f"of {args.repeat} cold runs (subprocesses, peak RSS of that process; CPU s = user + "

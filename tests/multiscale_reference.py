@@ -1,8 +1,10 @@
 """The multiscale solver's refinement written as numpy passes: the reference
-that ``otsil._loops``'s compiled loops are tested against.
+that ``otsil.ot._loops``'s compiled loops are tested against.
 
-Each function has the signature and meaning of its namesake in
-:mod:`otsil.multiscale` at the commit that introduced the compiled loops;
+Each ``*_args`` function has the signature and meaning of its namesake in
+``otsil.multiscale`` at the commit that introduced the compiled loops;
+``_converged_coarse``, ``_refine`` and ``_refine_source`` adapt them to the
+signatures of :mod:`otsil.ot.multiscale` (a ``_Refinement`` step).
 ``_kernel_of`` and ``_select`` stand in for two methods of its ``_Support``.
 """
 
@@ -11,14 +13,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from otsil.multiscale import (
-    _MID_MARGIN,
-    _cost,
-    _log_safe,
-    _ragged_arange,
-    _slopes,
-    _Support,
-)
+from otsil.ot.grid import ragged_arange as _ragged_arange
+from otsil.ot.multiscale import _MID_MARGIN, _cost, _slopes, _Support
+from otsil.ot.sinkhorn import _log_safe
 
 
 def _kernel_of(sup, f, g, eps):
@@ -40,7 +37,7 @@ def _select(sup, keep):
     )
 
 
-def _converged_coarse(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate):
+def _converged_coarse_args(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate):
     """The coarse level's support pruned under its converged plan, and the Taylor slopes.
 
     ``plan`` is the Sinkhorn plan's data on ``sup``, or None after a refinement
@@ -56,9 +53,9 @@ def _converged_coarse(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate):
     return (sup, *_slopes(sup, P, src_c.x, tgt_c.x, p))
 
 
-def _refine(sup, plan, f, g, src_c, tgt_c, src, tgt, p, eps_c, eps, truncate):
+def _refine_args(sup, plan, f, g, src_c, tgt_c, src, tgt, p, eps_c, eps, truncate):
     """Carry the support and potentials one level down (coarse ``*_c`` to fine)."""
-    sup, sx, sy = _converged_coarse(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate)
+    sup, sx, sy = _converged_coarse_args(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate)
     sptr, tptr = src_c.child_ptr, tgt_c.child_ptr
     scnt, tcnt = np.diff(sptr), np.diff(tptr)
     spar = np.repeat(np.arange(len(scnt)), scnt)
@@ -99,14 +96,14 @@ def _refine(sup, plan, f, g, src_c, tgt_c, src, tgt, p, eps_c, eps, truncate):
     return _select(fine, keep), fbar + df, gbar + dg
 
 
-def _refine_source(sup, plan, f, g, src_c, tgt_c, src, p, eps_c, eps, truncate):
+def _refine_source_args(sup, plan, f, g, src_c, tgt_c, src, p, eps_c, eps, truncate):
     """Carry the source side one level down, the target level staying as it is.
 
     Each fine source point takes its parent's partners (pruned to those within
     ``exp(−truncate)`` of its best, as the coarse plan kept them), its potential
     the parent's Taylor expansion followed by one exact c-transform.
     """
-    sup, sx, _ = _converged_coarse(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate)
+    sup, sx, _ = _converged_coarse_args(sup, plan, f, g, src_c, tgt_c, p, eps_c, truncate)
     # the children's partners lie within the parent's at the new ε, with a margin for their
     # offsets from the parent (a narrower set than the parent's own at eps_c)
     near = _weighted(sup, _kernel_of(sup, f, g, eps).data, src_c.a, tgt_c.a)
@@ -155,3 +152,22 @@ def _weighted(sup: _Support, kdata: np.ndarray, a, b) -> np.ndarray:
     w *= kdata
     w *= a[sup.rows]
     return w
+
+
+def _converged_coarse(step, p, truncate):
+    s = step
+    return _converged_coarse_args(s.sup, s.plan, s.f, s.g, s.src_c, s.tgt_c, p, s.eps_c, truncate)
+
+
+def _refine(step, p, eps, truncate):
+    s = step
+    return _refine_args(
+        s.sup, s.plan, s.f, s.g, s.src_c, s.tgt_c, s.src, s.tgt, p, s.eps_c, eps, truncate
+    )
+
+
+def _refine_source(step, p, eps, truncate):
+    s = step
+    return _refine_source_args(
+        s.sup, s.plan, s.f, s.g, s.src_c, s.tgt_c, s.src, p, s.eps_c, eps, truncate
+    )

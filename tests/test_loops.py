@@ -1,4 +1,4 @@
-"""The compiled refinement loops (``otsil._loops``) against their numpy formulation.
+"""The compiled refinement loops (``otsil.ot._loops``) against their numpy formulation.
 
 ``tests/multiscale_reference.py`` keeps the multiscale solver's refinement as
 it was written in numpy passes before the loops were compiled; both compute
@@ -14,8 +14,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import otsil.multiscale as ms
-from otsil import _loops
+import otsil.ot.multiscale as ms
+from otsil.ot import _loops
+from otsil.ot.grid import bin_points
 
 
 def _pixels_of_disk(res, cx, cy, r):
@@ -85,17 +86,17 @@ def _levels(seed, n, m):
 @given(seed=st.integers(0, 10**6), n=st.integers(5, 120), m=st.integers(5, 120))
 def test_each_refinement_step_matches_the_numpy_one(seed, n, m):
     sup, f, g, (s0, s1), (t0, t1) = _levels(seed, n, m)
-    args = (f, g, s1, t1, s0, t0, 2, 16.0, 4.0, 3.0)
-    fast = ms._refine(sup, None, *args)
-    slow = ref._refine(sup, None, *args)
+    step = ms._Refinement(sup, None, f, g, 16.0, s1, t1, s0, t0)
+    fast = ms._refine(step, 2, 4.0, 3.0)
+    slow = ref._refine(step, 2, 4.0, 3.0)
     for name in ("indptr", "indices", "rows"):
         np.testing.assert_array_equal(getattr(fast[0], name), getattr(slow[0], name))
     np.testing.assert_allclose(fast[0].cost, slow[0].cost, rtol=1e-15)
     for u, v in zip(fast[1:], slow[1:], strict=True):
         np.testing.assert_allclose(u, v, rtol=1e-12, atol=1e-12)
-    args = (f, g, s1, t1, s0, 2, 16.0, 4.0, 3.0)
-    fast = ms._refine_source(sup, None, *args)
-    slow = ref._refine_source(sup, None, *args)
+    step = ms._Refinement(sup, None, f, g, 16.0, s1, t1, s0, t1)
+    fast = ms._refine_source(step, 2, 4.0, 3.0)
+    slow = ref._refine_source(step, 2, 4.0, 3.0)
     np.testing.assert_array_equal(fast[0].indices, slow[0].indices)
     np.testing.assert_array_equal(fast[0].indptr, slow[0].indptr)
     np.testing.assert_allclose(fast[1], slow[1], rtol=1e-12, atol=1e-12)
@@ -133,7 +134,7 @@ def test_bin_sums_masses_and_centroids_per_cell(spread):
     x[:50] = x[50:100]  # shared cells
     a = rng.uniform(0, 1, 500)
     a[:20] = 0.0  # massless points, some alone in their cell
-    c, m, inv = ms._bin(x, a, 4.0, np.zeros(2))
+    c, m, inv = bin_points(x, a, 4.0, np.zeros(2))
     keys = [tuple(k) for k in np.floor(x / 4.0).astype(int)]
     cells = sorted(set(keys), key=lambda k: (k[1], k[0]))
     assert len(m) == len(cells)

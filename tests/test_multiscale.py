@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.ndimage import gaussian_filter
 
-from otsil.multiscale import MultiscaleState, solve_multiscale
+from otsil.ot.multiscale import MultiscaleState, solve_multiscale
 
 
 def _disk_mask(res, cx, cy, r):
@@ -192,7 +192,8 @@ def test_coarse_centroids_rounding_below_the_grid_origin():
     The pixel strategy on a pooled grid puts sources exactly on integers; the next level then
     sent a negative cell index into ``np.bincount``.
     """
-    from otsil.multiscale import _bin, _pyramid
+    from otsil.ot.grid import bin_points as _bin
+    from otsil.ot.multiscale import _pyramid
 
     a = np.array([0.24101358788699498, 0.17960469817895763, 0.30893244991763863,
                   0.269544508892483, 0.0009047551239258222])  # fmt: skip

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from otsil.camera import Camera
 from otsil.mesh import Mesh
+from otsil.ot import transport
 from otsil.raster import rasterize
 from otsil.strategies import (
     STRATEGIES,
@@ -22,7 +23,6 @@ from otsil.strategies import (
     make_strategy,
     vertex_velocity,
 )
-from otsil.transport import transport
 
 
 def random_rotation(rng):
@@ -394,8 +394,8 @@ def test_relay_plan_is_the_monotone_plan_on_a_line(length, start, shift):
     """Shifted pixel runs: the relay velocity equals the 1D monotone (shift) plan's."""
     import ot
 
+    from otsil.ot import transport_w1
     from otsil.strategies import _relay_gradient
-    from otsil.w1 import transport_w1
 
     width = 40
     src = np.arange(length) + start + 15
@@ -494,7 +494,7 @@ def test_pixels_p2_transports_the_same_samples_quadratically():
 def test_point_strategies_bin_samples_and_stop_the_blur_only_for_the_auto_solver(cls, monkeypatch):
     import importlib
 
-    ot_mod = importlib.import_module("otsil.transport")  # ``otsil.transport`` is the function
+    ot_mod = importlib.import_module("otsil.ot")
     seen = []
 
     def spy(*args, **kwargs):

@@ -1,4 +1,4 @@
-"""Tests for otsil.transport: exact and entropic OT, costs, per-sample gradients."""
+"""Tests for otsil.ot (transport): exact and entropic OT, costs, per-sample gradients."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from otsil.transport import (
+from otsil.ot import (
     DualPotentials,
     TransportConvergenceWarning,
     marginal_error,

@@ -1,4 +1,4 @@
-"""W1 transport: common-mass reduction, exact and multiscale paths (otsil.w1)."""
+"""W1 transport: common-mass reduction, exact and multiscale paths (otsil.ot.w1)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 from scipy.ndimage import gaussian_filter
 from scipy.spatial.distance import cdist
 
-from otsil.transport import marginal_error, plan_gradient, transport
-from otsil.w1 import common_mass_reduction, transport_w1
+from otsil.ot import marginal_error, plan_gradient, transport
+from otsil.ot.w1 import common_mass_reduction, transport_w1
 
 
 def emd_cost(x, a, y, b):
@@ -143,7 +143,7 @@ def test_multiscale_path_near_exact(source):
     exact = transport_w1(source, None, y, None)
     fast = transport_w1(source, None, y, None, exact_max_entries=0, coarse_max_entries=400)
     assert exact.solver == "w1-exact" and fast.solver == "w1-multiscale"
-    assert fast.iterations >= 3  # several grid levels were used
+    assert fast.levels >= 3  # several grid levels were used
     a, b = np.full(len(source), 1 / len(source)), np.full(len(y), 1 / len(y))
     assert marginal_error(fast.plan, a, b) < 1e-12
     g, _, plan_cost = plan_gradient(source, y, fast.plan, 1)
@@ -171,7 +171,10 @@ def test_transport_auto_routes_p1_to_w1():
     r = transport(x, None, y, None, p=1, solver="auto", warm_start=object(), tol=1e-3)
     assert r.solver.startswith("w1-") and r.converged and r.p == 1
     assert r.cost == pytest.approx(emd_cost(x, np.ones(len(x)), y, np.ones(len(y))), rel=1e-12)
-    assert r.error == 0.0
+    # error is the plan's L1 marginal error (exact up to round-off); the exact path's cost is W1
+    ones = np.full(len(x), 1 / len(x)), np.full(len(y), 1 / len(y))
+    assert r.error == pytest.approx(marginal_error(r.plan, *ones), abs=1e-15) and r.error < 1e-12
+    assert r.cost_error_bound == 0.0
 
 
 def test_bad_input():
