@@ -49,7 +49,7 @@ class Solver:
     options : type
         Frozen dataclass of the solver's options.
     solve : callable
-        ``solve(x, a, y, b, p, options, warm_start, return_plan) -> TransportResult``.
+        ``solve(x, a, y, b, p, options, *, warm_start, return_plan) -> TransportResult``.
     state : type or None
         The warm-start state it uses (others are ignored by ``auto``).
     exponents : tuple of int
@@ -208,5 +208,8 @@ def transport(
     else:
         opts = solver_options(solver, options)
     if p not in SOLVERS[solver].exponents:
-        raise ValueError(f"solver={solver!r} serves p in {SOLVERS[solver].exponents}, got p={p}")
-    return SOLVERS[solver].solve(x, a, y, b, p, opts, warm_start, return_plan)
+        ps = " or ".join(map(str, SOLVERS[solver].exponents))
+        raise ValueError(f"solver={solver!r} serves p = {ps} only, got p={p}; use solver='auto'")
+    return SOLVERS[solver].solve(
+        x, a, y, b, p, opts, warm_start=warm_start, return_plan=return_plan
+    )

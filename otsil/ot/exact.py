@@ -39,11 +39,11 @@ def transport_exact(
     x, a, y, b, p: int = 2, *, num_iter_max: int | None = None, warm_start=None
 ) -> TransportResult:
     """Exact OT by POT's network simplex ``ot.emd`` (Eq. 3–4); see :func:`solve_exact`."""
-    return solve_exact(x, a, y, b, p, ExactOptions(num_iter_max), warm_start)
+    return solve_exact(x, a, y, b, p, ExactOptions(num_iter_max), warm_start=warm_start)
 
 
 def solve_exact(
-    x, a, y, b, p: int, options: ExactOptions, warm_start=None, return_plan: bool = True
+    x, a, y, b, p: int, options: ExactOptions, *, warm_start=None, return_plan: bool = True
 ) -> TransportResult:
     """Exact OT by POT's network simplex ``ot.emd`` (Eq. 3–4) on the dense cost matrix.
 

@@ -616,11 +616,13 @@ def solve_multiscale(
     True
     """
     opts = MultiscaleOptions(**options)
-    return solve_multiscale_with(x, a, y, b, p, opts, warm_start, return_plan)
+    return solve_multiscale_with(
+        x, a, y, b, p, opts, warm_start=warm_start, return_plan=return_plan
+    )
 
 
 def solve_multiscale_with(
-    x, a, y, b, p: int, options: MultiscaleOptions, warm_start=None, return_plan: bool = True
+    x, a, y, b, p: int, options: MultiscaleOptions, *, warm_start=None, return_plan: bool = True
 ) -> TransportResult:
     """:func:`solve_multiscale` with its options as a :class:`MultiscaleOptions`."""
     t0 = time.perf_counter()

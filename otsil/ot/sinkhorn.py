@@ -351,11 +351,11 @@ class SinkhornOptions:
 
 def transport_sinkhorn(x, a, y, b, p: int = 2, *, warm_start=None, **options) -> TransportResult:
     """Entropic OT (Eq. 5); keyword options as in :class:`SinkhornOptions`."""
-    return solve_sinkhorn(x, a, y, b, p, SinkhornOptions(**options), warm_start)
+    return solve_sinkhorn(x, a, y, b, p, SinkhornOptions(**options), warm_start=warm_start)
 
 
 def solve_sinkhorn(
-    x, a, y, b, p: int, options: SinkhornOptions, warm_start=None, return_plan: bool = True
+    x, a, y, b, p: int, options: SinkhornOptions, *, warm_start=None, return_plan: bool = True
 ) -> TransportResult:
     """Entropic OT (Eq. 5) by stabilised Sinkhorn iterations with ε-scaling and warm starts.
 

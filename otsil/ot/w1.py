@@ -515,11 +515,11 @@ def transport_w1(x, a, y, b, *, warm_start=None, **options) -> TransportResult:
     >>> r.cost, r.solver
     (3.0, 'w1-exact')
     """
-    return solve_w1(x, a, y, b, 1, W1Options(**options), warm_start)
+    return solve_w1(x, a, y, b, 1, W1Options(**options), warm_start=warm_start)
 
 
 def solve_w1(
-    x, a, y, b, p: int, options: W1Options, warm_start=None, return_plan: bool = True
+    x, a, y, b, p: int, options: W1Options, *, warm_start=None, return_plan: bool = True
 ) -> TransportResult:
     """:func:`transport_w1` with its options as a :class:`W1Options` (``p`` must be 1)."""
     t0 = time.perf_counter()
