@@ -63,12 +63,6 @@ def _functions(path: Path):
             yield node, len(body & code)
 
 
-def _compiled(node) -> bool:
-    """A numba kernel: compiled loops take arrays and scalars, not dataclasses."""
-    names = [d.func if isinstance(d, ast.Call) else d for d in node.decorator_list]
-    return any(getattr(n, "id", getattr(n, "attr", "")) == "njit" for n in names)
-
-
 def _transport_modules():
     paths = sorted(TRANSPORT.glob("*.py"))
     assert len(paths) >= 5, "the transport sub-package otsil/ot is missing"
@@ -90,7 +84,7 @@ def test_transport_private_helpers_take_few_positional_arguments():
     for path in _transport_modules():
         for node, _ in _functions(path):
             n = len(node.args.posonlyargs) + len(node.args.args)
-            if node.name.startswith("_") and not node.name.startswith("__") and not _compiled(node):
+            if node.name.startswith("_") and not node.name.startswith("__"):
                 if n > MAX_PRIVATE_POSITIONAL:
                     wide.append(f"{path.name}:{node.name} takes {n} positional arguments")
     assert not wide, wide

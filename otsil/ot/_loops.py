@@ -3,11 +3,11 @@
 Carrying a truncated kernel one grid level down touches every candidate pair
 a few times: its cost, its kernel value, its row and column sums and maxima,
 and whether it survives truncation. Written as numpy passes that is about
-25 pattern-sized temporaries per level (measured: 85 ns per candidate pair,
-two thirds of a 1024² pixel-to-pixel solve); here it is three compiled passes
-and one vectorised ``exp`` (numpy's, about four times faster than a scalar
-``exp`` in a loop). The results are those of the numpy formulation kept in
-``tests/multiscale_reference.py`` (the tests compare the two) up to rounding.
+25 pattern-sized temporaries per level; here it is three compiled passes and
+one vectorised ``exp`` (numpy's, faster than a scalar ``exp`` in a loop;
+timings in ``benchmarks/RESULTS.md``). The results are those of the numpy
+formulation kept in ``tests/multiscale_reference.py`` (the tests compare the
+two) up to rounding.
 
 Conventions: a pattern is CSR (``ptr``, ``cols``), the cost of a pair is
 ``|x_i − y_j|^p``, the log-kernel ``(f_i + g_j − C_ij)/ε`` is clipped at 300
@@ -56,8 +56,12 @@ def _row_of_entries(ptr):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _pair(x0, x1, f, y0, y1, g, inv_eps, p):
-    """Cost and clipped log-kernel of one pair."""
+def _pair(xi, yj, scale):
+    """Cost and clipped log-kernel of one pair: ``xi = (x0, x1, f_i)``, ``yj = (y0, y1, g_j)``,
+    ``scale = (1/ε, p)``."""
+    x0, x1, f = xi
+    y0, y1, g = yj
+    inv_eps, p = scale
     d0 = x0 - y0
     d1 = x1 - y1
     c = d0 * d0 + d1 * d1
@@ -67,8 +71,12 @@ def _pair(x0, x1, f, y0, y1, g, inv_eps, p):
 
 
 @njit(cache=True, nogil=True)
-def _inherit(ptr, cols, s_ptr, x0, x1, f, y0, y1, g, inv_eps, p):
-    """Each child row takes its parent's columns: (pointer, columns, costs, log-kernel)."""
+def _inherit(ptr, cols, s_ptr, src, tgt, scale):
+    """Each child row takes its parent's columns: (pointer, columns, costs, log-kernel).
+
+    ``src = (x0, x1, f)`` and ``tgt = (y0, y1, g)`` are arrays, ``scale = (1/ε, p)``."""
+    x0, x1, f = src
+    y0, y1, g = tgt
     out_ptr = _row_counts(ptr, s_ptr)
     total = out_ptr[-1]
     out_cols = np.empty(total, dtype=np.int64)
@@ -80,14 +88,18 @@ def _inherit(ptr, cols, s_ptr, x0, x1, f, y0, y1, g, inv_eps, p):
             for k in range(ptr[big], ptr[big + 1]):
                 j = cols[k]
                 out_cols[t] = j
-                cost[t], s[t] = _pair(x0[i], x1[i], f[i], y0[j], y1[j], g[j], inv_eps, p)
+                cost[t], s[t] = _pair((x0[i], x1[i], f[i]), (y0[j], y1[j], g[j]), scale)
                 t += 1
     return out_ptr, out_cols, cost, s
 
 
 @njit(cache=True, nogil=True)
-def _expand(ptr, cols, keep, t_ptr, x0, x1, f, y0, y1, g, inv_eps, p):
-    """The kept coarse columns of each row replaced by their children (``t_ptr``)."""
+def _expand(pattern, keep, t_ptr, src, tgt, scale):
+    """The kept coarse columns of each row replaced by their children (``t_ptr``);
+    ``pattern = (ptr, cols)``, the others as in :func:`_inherit`."""
+    ptr, cols = pattern
+    x0, x1, f = src
+    y0, y1, g = tgt
     n = len(ptr) - 1
     out_ptr = np.empty(n + 1, dtype=np.int64)
     out_ptr[0] = 0
@@ -108,15 +120,19 @@ def _expand(ptr, cols, keep, t_ptr, x0, x1, f, y0, y1, g, inv_eps, p):
                 continue
             for j in range(t_ptr[cols[k]], t_ptr[cols[k] + 1]):
                 out_cols[t] = j
-                cost[t], s[t] = _pair(x0[i], x1[i], f[i], y0[j], y1[j], g[j], inv_eps, p)
+                cost[t], s[t] = _pair((x0[i], x1[i], f[i]), (y0[j], y1[j], g[j]), scale)
                 t += 1
     return out_ptr, out_cols, cost, s
 
 
 @njit(cache=True, nogil=True)
-def _sums_and_weights(ptr, cols, kern, a, b, aw, bw, ncols):
+def _sums_and_weights(pattern, kern, masses, weights, ncols):
     """Row sums ``Σ_j K_ij b_j``, column sums ``Σ_i K_ij a_i``; ``kern`` becomes the weights
-    ``bw_j K_ij aw_i``, and their row and column maxima are returned too."""
+    ``bw_j K_ij aw_i``, and their row and column maxima are returned too
+    (``pattern = (ptr, cols)``, ``masses = (a, b)``, ``weights = (aw, bw)``)."""
+    ptr, cols = pattern
+    a, b = masses
+    aw, bw = weights
     n = len(ptr) - 1
     rsum = np.zeros(n)
     csum = np.zeros(ncols)
@@ -167,9 +183,11 @@ def _kept(ptr, cols, w, rmax, cmax, cut):
 
 
 @njit(cache=True, nogil=True)
-def _compact(ptr, cols, cost, w, rmax, cmax, cut):
+def _compact(pattern, cost, w, maxima, cut):
     """The kept pairs: ``(ptr, cols, rows, cost, w)`` (views of arrays sized for all pairs:
-    one pass, no count first)."""
+    one pass, no count first); ``pattern = (ptr, cols)``, ``maxima = (rmax, cmax)``."""
+    ptr, cols = pattern
+    rmax, cmax = maxima
     n = len(ptr) - 1
     size = len(w)
     out_ptr = np.empty(n + 1, dtype=np.int64)
@@ -195,8 +213,7 @@ def _compact(ptr, cols, cost, w, rmax, cmax, cut):
 def prune(ptr, cols, cost, w, ncols: int, cut: float):
     """The pairs whose weight ``w`` is at least ``cut`` times their row's or column's
     largest: ``(ptr, cols, rows, cost, w)`` of the kept ones."""
-    rmax, cmax = _maxima(ptr, cols, w, ncols)
-    return _compact(ptr, cols, cost, w, rmax, cmax, cut)
+    return _compact((ptr, cols), cost, w, _maxima(ptr, cols, w, ncols), cut)
 
 
 def refine_pairs(ptr, cols, s_ptr, t_ptr, src, tgt, *, f, coarse, gc, g, eps, p, cut_mid, cut):
@@ -216,18 +233,20 @@ def refine_pairs(ptr, cols, s_ptr, t_ptr, src, tgt, *, f, coarse, gc, g, eps, p,
     x0, x1, a, aw = src
     yc0, yc1, _, bcw = coarse
     y0, y1, b, bw = tgt
-    inv_eps = 1.0 / eps
-    mptr, mcols, _, s = _inherit(ptr, cols, s_ptr, x0, x1, f, yc0, yc1, gc, inv_eps, p)
+    scale = (1.0 / eps, p)
+    mptr, mcols, _, s = _inherit(ptr, cols, s_ptr, (x0, x1, f), (yc0, yc1, gc), scale)
     np.exp(s, out=s)
     w = bcw[mcols]
     w *= s
     w *= aw[_row_of_entries(mptr)]
     keep = _kept(mptr, mcols, w, *_maxima(mptr, mcols, w, len(gc)), cut_mid)
-    fptr, fcols, cost, kern = _expand(mptr, mcols, keep, t_ptr, x0, x1, f, y0, y1, g, inv_eps, p)
+    fine = _expand((mptr, mcols), keep, t_ptr, (x0, x1, f), (y0, y1, g), scale)
+    fptr, fcols, cost, kern = fine
     del mptr, mcols, w, keep
     np.exp(kern, out=kern)
-    rsum, csum, rmax, cmax = _sums_and_weights(fptr, fcols, kern, a, b, aw, bw, len(g))
-    out_ptr, out_cols, out_rows, out_cost, _ = _compact(fptr, fcols, cost, kern, rmax, cmax, cut)
+    rsum, csum, rmax, cmax = _sums_and_weights((fptr, fcols), kern, (a, b), (aw, bw), len(g))
+    kept = _compact((fptr, fcols), cost, kern, (rmax, cmax), cut)
+    out_ptr, out_cols, out_rows, out_cost, _ = kept
     return out_ptr, out_cols, out_rows, out_cost, rsum, csum
 
 
@@ -242,10 +261,12 @@ def refine_source_pairs(ptr, cols, s_ptr, src, coarse, *, f, gc, eps, p, cut):
     """
     x0, x1, a, aw = src
     yc0, yc1, bc, bcw = coarse
-    fptr, fcols, cost, kern = _inherit(ptr, cols, s_ptr, x0, x1, f, yc0, yc1, gc, 1.0 / eps, p)
+    scale = (1.0 / eps, p)
+    fptr, fcols, cost, kern = _inherit(ptr, cols, s_ptr, (x0, x1, f), (yc0, yc1, gc), scale)
     np.exp(kern, out=kern)
-    rsum, _, rmax, cmax = _sums_and_weights(fptr, fcols, kern, a, bc, aw, bcw, len(gc))
-    out_ptr, out_cols, out_rows, out_cost, _ = _compact(fptr, fcols, cost, kern, rmax, cmax, cut)
+    rsum, _, rmax, cmax = _sums_and_weights((fptr, fcols), kern, (a, bc), (aw, bcw), len(gc))
+    kept = _compact((fptr, fcols), cost, kern, (rmax, cmax), cut)
+    out_ptr, out_cols, out_rows, out_cost, _ = kept
     return out_ptr, out_cols, out_rows, out_cost, rsum
 
 
