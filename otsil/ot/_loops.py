@@ -19,7 +19,14 @@ its column's largest, with strictly positive masses ``a``, ``b`` (see
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
+
+from otsil.ot._numba_cache import announce_compile, ensure_cache_dir
+
+ensure_cache_dir(Path(__file__).parent)  # before numba reads its configuration
 
 try:
     from numba import njit
@@ -328,3 +335,22 @@ def group_by(par, n_groups):
         order[pos[par[k]]] = k
         pos[par[k]] += 1
     return order, ptr
+
+
+#: The compiled kernels, and about how long compiling them all takes (CPU seconds, more
+#: on a loaded machine).
+KERNELS = (
+    _row_counts,
+    _row_of_entries,
+    _inherit,
+    _expand,
+    _sums_and_weights,
+    _maxima,
+    _kept,
+    _compact,
+    grid_cells,
+    group_by,
+)
+COMPILE_SECONDS = 10.0
+
+announce_compile(KERNELS, COMPILE_SECONDS, sys.stderr)
