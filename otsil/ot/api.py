@@ -9,13 +9,13 @@ picks one by :func:`choose_solver`.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from otsil.ot.exact import ExactOptions, solve_exact
 from otsil.ot.multiscale import MultiscaleOptions, MultiscaleState, solve_multiscale_with
+from otsil.ot.options import make_options, option_names
 from otsil.ot.result import DualPotentials, TransportResult, check_problem
 from otsil.ot.sinkhorn import SinkhornOptions, solve_sinkhorn
 from otsil.ot.w1 import W1Options, solve_w1
@@ -93,38 +93,26 @@ def choose_solver(n: int, m: int, p: int) -> str:
     return "multiscale"
 
 
-def _names(options_cls: type) -> set[str]:
-    return {f.name for f in dataclasses.fields(options_cls)}
-
-
 def solver_options(solver: str, options: dict[str, Any]):
     """The options dataclass of ``solver`` from keyword options, names checked strictly.
 
     Raises ``TypeError`` naming the valid options for a name the solver does
     not take, ``ValueError`` for a value out of range.
     """
-    cls = SOLVERS[solver].options
-    unknown = sorted(set(options) - _names(cls))
-    if unknown:
-        valid = ", ".join(sorted(_names(cls) | {"warm_start"}))
-        raise TypeError(
-            f"solver={solver!r} takes no option {', '.join(map(repr, unknown))}; "
-            f"its options are: {valid}"
-        )
-    return cls(**options)
+    return make_options(SOLVERS[solver].options, options, solver)
 
 
 def _auto_options(picked: str, options: dict[str, Any]):
     """Options of the solver ``auto`` picked: names checked against the union of
     :data:`AUTO_SOLVERS`' options, those of the other solvers dropped."""
-    union = set().union(*(_names(SOLVERS[s].options) for s in AUTO_SOLVERS))
+    union = set().union(*(option_names(SOLVERS[s].options) for s in AUTO_SOLVERS))
     unknown = sorted(set(options) - union)
     if unknown:
         raise TypeError(
             f"solver='auto' takes no option {', '.join(map(repr, unknown))}; its options "
             f"(those of {', '.join(AUTO_SOLVERS)}) are: {', '.join(sorted(union | {'warm_start'}))}"
         )
-    mine = _names(SOLVERS[picked].options)
+    mine = option_names(SOLVERS[picked].options)
     return SOLVERS[picked].options(**{k: v for k, v in options.items() if k in mine})
 
 

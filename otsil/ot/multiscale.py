@@ -57,6 +57,7 @@ import scipy.sparse as sp
 from otsil.ot import _loops
 from otsil.ot.gradient import barycenter, gradient_p1, gradient_p2, unit_weights
 from otsil.ot.grid import bin_points, ragged_arange, segment_ids
+from otsil.ot.options import make_options
 from otsil.ot.result import TransportResult, check_problem
 from otsil.ot.sinkhorn import ScalingRules, SparseKernel, _inverse, _log_safe, scale
 
@@ -615,7 +616,7 @@ def solve_multiscale(
     >>> bool(np.allclose(r.barycenter, x + [3.0, 4.0], atol=0.5))
     True
     """
-    opts = MultiscaleOptions(**options)
+    opts = make_options(MultiscaleOptions, options, "multiscale")
     return solve_multiscale_with(
         x, a, y, b, p, opts, warm_start=warm_start, return_plan=return_plan
     )

@@ -20,6 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from otsil.ot.gradient import cost_matrix
+from otsil.ot.options import make_options
 from otsil.ot.result import (
     DualPotentials,
     TransportConvergenceWarning,
@@ -351,7 +352,9 @@ class SinkhornOptions:
 
 def transport_sinkhorn(x, a, y, b, p: int = 2, *, warm_start=None, **options) -> TransportResult:
     """Entropic OT (Eq. 5); keyword options as in :class:`SinkhornOptions`."""
-    return solve_sinkhorn(x, a, y, b, p, SinkhornOptions(**options), warm_start=warm_start)
+    return solve_sinkhorn(
+        x, a, y, b, p, make_options(SinkhornOptions, options, "sinkhorn"), warm_start=warm_start
+    )
 
 
 def solve_sinkhorn(

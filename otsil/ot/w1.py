@@ -50,6 +50,7 @@ from scipy.spatial.distance import cdist
 
 from otsil.ot.gradient import barycenter, gradient_p1, unit_weights
 from otsil.ot.grid import cell_index, pack_keys, ragged_arange
+from otsil.ot.options import make_options
 from otsil.ot.result import TransportResult, check_distribution, marginal_error_of_sums
 
 __all__ = [
@@ -515,7 +516,7 @@ def transport_w1(x, a, y, b, *, warm_start=None, **options) -> TransportResult:
     >>> r.cost, r.solver
     (3.0, 'w1-exact')
     """
-    return solve_w1(x, a, y, b, 1, W1Options(**options), warm_start=warm_start)
+    return solve_w1(x, a, y, b, 1, make_options(W1Options, options, "w1"), warm_start=warm_start)
 
 
 def solve_w1(
