@@ -88,14 +88,15 @@ def _inverse(v: np.ndarray) -> np.ndarray:
 
 
 def _relaxed(old: np.ndarray, new: np.ndarray, w: float) -> np.ndarray:
-    """``old^(1−w) new^w`` (the over-relaxed update), ratios clipped to stay finite."""
+    """``old^(1−w) new^w`` (the over-relaxed update; scalings stay positive), ratios clipped
+    to stay finite. Overwrites ``new``, a fresh array."""
     if w == 1.0:
         return new
-    r = np.divide(new, old, out=np.ones_like(new), where=old > 0)
-    np.clip(r, 1e-100, 1e100, out=r)
-    r **= w
-    r *= old
-    return r
+    new /= old
+    np.clip(new, 1e-100, 1e100, out=new)
+    new **= w
+    new *= old
+    return new
 
 
 def scale(kernel, rules: ScalingRules):
@@ -121,8 +122,8 @@ def scale(kernel, rules: ScalingRules):
         exact_rows = False
         cs = kernel.col_sums(u)
         if check:
-            # (2) the plan's column marginal v ⊙ cs against b
-            err = float(np.abs(v * cs - kernel.b).sum())
+            # (2) the plan's column marginal against b
+            err = kernel.column_error(v, cs)
             errs.append(err)
             if err <= rules.tol or it + 1 >= rules.cap or _stalled(errs, rules.stall):
                 return u, v, err, it + 1
@@ -136,7 +137,7 @@ def scale(kernel, rules: ScalingRules):
         if kernel.rescue_columns(u, cs):
             u, v = np.ones(n), np.ones(m)
             continue
-        v = _relaxed(v, np.divide(kernel.b, cs, out=v.copy(), where=cs > 0), w)
+        v = _relaxed(v, kernel.column_scaling(v, cs), w)
         # (4) absorption keeps the scalings finite however far the potentials move
         if kernel.should_absorb(u, v):
             kernel.absorb(u, v)
@@ -202,8 +203,16 @@ class DenseKernel:
         return self.a / np.einsum("ij,j->i", self.G, v)
 
     def col_sums(self, u: np.ndarray) -> np.ndarray:
-        """``Gᵀ u``: the plan's column sums divided by ``v``."""
+        """``c = Gᵀ u``: the plan's column sums are ``v c``."""
         return np.einsum("i,ij->j", u, self.G)
+
+    def column_error(self, v: np.ndarray, c: np.ndarray) -> float:
+        """L1 error ``‖v c − b‖₁`` of the plan's column marginal."""
+        return float(np.abs(v * c - self.b).sum())
+
+    def column_scaling(self, v: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """The exact column scaling ``b / c`` (columns are positive: see :meth:`rescue_columns`)."""
+        return self.b / c
 
     def rescue_columns(self, u: np.ndarray, cs: np.ndarray) -> bool:
         if np.all(cs > 1e-280):
@@ -253,8 +262,16 @@ class SparseKernel:
         return _inverse(self.K @ (self.b * v))
 
     def col_sums(self, u: np.ndarray) -> np.ndarray:
-        """``b ⊙ Kᵀ (a u)``: the plan's column sums divided by ``v``."""
-        return self.b * (self.Kt @ (self.a * u))
+        """``c = Kᵀ (a u)``: the plan's column sums are ``b v c``."""
+        return self.Kt @ (self.a * u)
+
+    def column_error(self, v: np.ndarray, c: np.ndarray) -> float:
+        """L1 error ``‖b v c − b‖₁`` of the plan's column marginal."""
+        return float(np.abs(self.b * v * c - self.b).sum())
+
+    def column_scaling(self, v: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """The exact column scaling ``1 / c``; an empty column keeps its scaling ``v``."""
+        return np.divide(1.0, c, out=v.copy(), where=c > 0)
 
     def rescue_columns(self, u: np.ndarray, cs: np.ndarray) -> bool:
         return False  # an empty column keeps its scaling (see :func:`scale`)
