@@ -604,7 +604,7 @@ def solve_multiscale(
         ``cost`` is ``Σ P_ij |x_i − y_j|^p`` of the returned plan, ``error`` the L1
         error of its target marginal, ``converged`` whether ``error ≤ tol``,
         ``iterations`` the total number of Sinkhorn updates over all levels,
-        ``levels`` the number of grid levels solved on, ``epsilon`` the final
+        ``levels`` the number of grid levels (source, target) solved on, ``epsilon`` the final
         ε, ``state`` a :class:`MultiscaleState`.
 
     Examples
@@ -640,7 +640,7 @@ def solve_multiscale_with(
     xc, yc = src.levels[top].x, pyr[1].levels[top].x  # the coarsest level, solved densely
     st = _LevelState(top, top, _dense_support(xc, yc, p), np.zeros(len(xc)), np.zeros(len(yc)))
     g_levels: list = [None] * (top + 1)
-    iters, levels, w_est = 0, 0, 0.0  # w_est: W_p of the latest plan, for relative_blur
+    iters, solved, w_est = 0, set(), 0.0  # w_est: W_p of the latest plan, for relative_blur
     for stage in _schedule(diameter, target.sizes, p, options):
         # 1. is this the final ε? the schedule's last, or fine enough relative to W_p
         final = stage.last or stage.sigma <= options.relative_blur * w_est
@@ -656,7 +656,8 @@ def solve_multiscale_with(
         )
         err, sweeps = _solve_level(st, pyr, stage.eps, rules)
         g_levels[st.t_level] = st.g
-        iters, levels = iters + sweeps, levels + 1
+        iters += sweeps
+        solved.add((st.s_level, st.t_level))
         if final:
             break
         # 4. the plan's W_p decides whether the next ε is the last (relative_blur)
@@ -674,7 +675,7 @@ def solve_multiscale_with(
         seconds=time.perf_counter() - t0,
         state=state,
         epsilon=stage.eps,
-        levels=levels,
+        levels=len(solved),
     )
 
 
