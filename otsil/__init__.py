@@ -42,6 +42,19 @@ from otsil.mesh import (
 )
 from otsil.metrics import iou
 from otsil.morph import IterationRecord, MorphResult, Refiner, StopRule, morph
+from otsil.ot import (
+    DualPotentials,
+    MassReduction,
+    MultiscaleState,
+    TransportConvergenceWarning,
+    TransportResult,
+    choose_solver,
+    common_mass_reduction,
+    plan_gradient,
+    solve_multiscale,
+    transport,
+    transport_w1,
+)
 from otsil.raster import (
     Fragments,
     MaskTopology,
@@ -66,14 +79,6 @@ from otsil.strategies import (
     make_strategy,
     vertex_velocity,
 )
-from otsil.transport import (
-    DualPotentials,
-    TransportConvergenceWarning,
-    TransportResult,
-    plan_gradient,
-    transport,
-)
-from otsil.w1 import MassReduction, common_mass_reduction, transport_w1
 
 __version__ = "0.1.0"
 
@@ -89,6 +94,7 @@ __all__ = [
     "Integrator",
     "IntegratorSpec",
     "MassReduction",
+    "MultiscaleState",
     "IterationRecord",
     "LargeSteps",
     "Mesh",
@@ -113,6 +119,7 @@ __all__ = [
     "atomic_path",
     "backproject",
     "backprojection_matrices",
+    "choose_solver",
     "coarsen_mask",
     "coarsen_points",
     "common_mass_reduction",
@@ -143,6 +150,7 @@ __all__ = [
     "save_mesh",
     "shapes",
     "silhouette_loss_and_gradient",
+    "solve_multiscale",
     "subdivide",
     "transport",
     "transport_w1",

@@ -204,7 +204,7 @@ class Strategy:
         **transport_options,
     ) -> VelocityEstimate:
         """Sample, transport to ``target``, lift: Eq. 7 for one view (see the class docstring)."""
-        from otsil.transport import transport
+        from otsil.ot import transport
 
         t = self.prepare_target(target, camera)
         t0 = time.perf_counter()
