@@ -315,7 +315,7 @@ class Centroids(Strategy):
     source_cell : float
         Pixels per side of the square cells on which the auto solver keeps the
         samples at its final blur, each sample moving with its cell
-        (``source_cell`` of :func:`otsil.multiscale.solve_multiscale`); 0 solves
+        (``source_cell`` of :func:`otsil.ot.solve_multiscale`); 0 solves
         on the samples themselves. Default 2.
     relative_blur : float
         The auto solver's ε-scaling stops at the first blur below this fraction
@@ -433,7 +433,7 @@ class Pixels(Strategy):
     plan : {"solver", "relay"}
         Which W1 subgradient to lift (p = 1 only; the W1 plan is not unique
         where the silhouettes overlap): the solver's plan, which keeps the
-        shared mass in place (:func:`otsil.w1.common_mass_reduction`), or the
+        shared mass in place (:func:`otsil.ot.common_mass_reduction`), or the
         relay plan (Notes).
     average : {"all", "moving", "sum"}
         How Eq. 10 pools. ``"all"``: each face takes the mean over the pixels
