@@ -16,11 +16,13 @@ from otsil.diffrast import (
     silhouette_loss_and_gradient,
 )
 from otsil.distribution import coarsen_mask, coarsen_points, mask_to_points
+from otsil.estimator import VelocityEstimator
 from otsil.integrators import (
     INTEGRATORS,
     Adam,
     GradientDescent,
     Integrator,
+    IntegratorSpec,
     LargeSteps,
     large_steps_matrix,
     make_integrator,
@@ -39,7 +41,20 @@ from otsil.mesh import (
     vertex_face_adjacency,
 )
 from otsil.metrics import iou
-from otsil.morph import IterationRecord, MorphResult, morph
+from otsil.morph import IterationRecord, MorphResult, Refiner, StopRule, morph
+from otsil.ot import (
+    DualPotentials,
+    MassReduction,
+    MultiscaleState,
+    TransportConvergenceWarning,
+    TransportResult,
+    choose_solver,
+    common_mass_reduction,
+    plan_gradient,
+    solve_multiscale,
+    transport,
+    transport_w1,
+)
 from otsil.raster import (
     Fragments,
     MaskTopology,
@@ -65,14 +80,6 @@ from otsil.strategies import (
     make_strategy,
     vertex_velocity,
 )
-from otsil.transport import (
-    DualPotentials,
-    TransportConvergenceWarning,
-    TransportResult,
-    plan_gradient,
-    transport,
-)
-from otsil.w1 import MassReduction, common_mass_reduction, transport_w1
 
 __version__ = "0.1.0"
 
@@ -86,7 +93,9 @@ __all__ = [
     "GradientDescent",
     "INTEGRATORS",
     "Integrator",
+    "IntegratorSpec",
     "MassReduction",
+    "MultiscaleState",
     "IterationRecord",
     "LargeSteps",
     "Mesh",
@@ -95,20 +104,24 @@ __all__ = [
     "PixelsW1",
     "PixelsW2",
     "Raster",
+    "Refiner",
     "RemeshOptions",
     "STRATEGIES",
     "Samples",
+    "StopRule",
     "Strategy",
     "Target",
     "TransportConvergenceWarning",
     "TransportResult",
     "VelocityEstimate",
+    "VelocityEstimator",
     "Vertices",
     "antialias",
     "antialias_backward",
     "atomic_path",
     "backproject",
     "backprojection_matrices",
+    "choose_solver",
     "coarsen_mask",
     "coarsen_points",
     "common_mass_reduction",
@@ -141,6 +154,7 @@ __all__ = [
     "save_mesh",
     "shapes",
     "silhouette_loss_and_gradient",
+    "solve_multiscale",
     "subdivide",
     "transfer",
     "transport",
