@@ -418,4 +418,6 @@ def test_the_cli_serves_until_ctrl_c():
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    assert proc.returncode == 0 and err == "" and "closing" in out
+    # the one-line notice of a first compile of the transport kernels is not an error
+    noise = [ln for ln in err.splitlines() if not ln.startswith("otsil: compiling the transport")]
+    assert proc.returncode == 0 and noise == [] and "closing" in out
