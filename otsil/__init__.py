@@ -4,145 +4,131 @@ Implements "Projective Shape Metamorphosis With Optimal Transport": render or
 sample the source mesh into a 2D distribution, transport it to the target
 silhouette's pixel distribution, lift the per-sample motions to vertex
 velocities, integrate, repeat.
+
+The public names below are loaded on first use (PEP 562 module
+``__getattr__``), so ``import otsil`` stays cheap: POT, numba, trimesh,
+matplotlib and scikit-image are imported only by the functions that need them.
 """
 
-from otsil import data, shapes
-from otsil.camera import Camera, backproject, backprojection_matrices
-from otsil.diffrast import (
-    DiffRast,
-    antialias,
-    antialias_backward,
-    opposite_vertices,
-    silhouette_loss_and_gradient,
-)
-from otsil.distribution import coarsen_mask, coarsen_points, mask_to_points
-from otsil.integrators import (
-    INTEGRATORS,
-    Adam,
-    GradientDescent,
-    Integrator,
-    LargeSteps,
-    large_steps_matrix,
-    make_integrator,
-)
-from otsil.io import atomic_path, load_mesh, read_mask, save_mesh, write_mask
-from otsil.laplacian import cotangent_laplacian, dirichlet_energy, uniform_laplacian
-from otsil.mesh import (
-    Mesh,
-    decimate,
-    edges,
-    face_areas,
-    face_normals,
-    normalize,
-    subdivide,
-    vertex_adjacency,
-    vertex_face_adjacency,
-)
-from otsil.metrics import iou
-from otsil.morph import IterationRecord, MorphResult, morph
-from otsil.raster import (
-    Fragments,
-    MaskTopology,
-    Raster,
-    mask_topology,
-    rasterize,
-    rasterize_mask,
-    rasterize_screen,
-)
-from otsil.strategies import (
-    STRATEGIES,
-    Centroids,
-    Pixels,
-    PixelsW1,
-    PixelsW2,
-    Samples,
-    Strategy,
-    Target,
-    VelocityEstimate,
-    Vertices,
-    image_velocity,
-    make_strategy,
-    vertex_velocity,
-)
-from otsil.transport import (
-    DualPotentials,
-    TransportConvergenceWarning,
-    TransportResult,
-    plan_gradient,
-    transport,
-)
-from otsil.w1 import MassReduction, common_mass_reduction, transport_w1
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from typing import Any
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "Adam",
-    "Camera",
-    "Centroids",
-    "DiffRast",
-    "DualPotentials",
-    "Fragments",
-    "GradientDescent",
-    "INTEGRATORS",
-    "Integrator",
-    "MassReduction",
-    "IterationRecord",
-    "LargeSteps",
-    "Mesh",
-    "MorphResult",
-    "Pixels",
-    "PixelsW1",
-    "PixelsW2",
-    "Raster",
-    "STRATEGIES",
-    "Samples",
-    "Strategy",
-    "Target",
-    "TransportConvergenceWarning",
-    "TransportResult",
-    "VelocityEstimate",
-    "Vertices",
-    "antialias",
-    "antialias_backward",
-    "atomic_path",
-    "backproject",
-    "backprojection_matrices",
-    "coarsen_mask",
-    "coarsen_points",
-    "common_mass_reduction",
-    "cotangent_laplacian",
-    "data",
-    "decimate",
-    "dirichlet_energy",
-    "edges",
-    "face_areas",
-    "face_normals",
-    "image_velocity",
-    "iou",
-    "large_steps_matrix",
-    "load_mesh",
-    "make_integrator",
-    "make_strategy",
-    "mask_to_points",
-    "morph",
-    "normalize",
-    "opposite_vertices",
-    "plan_gradient",
-    "rasterize",
-    "rasterize_mask",
-    "rasterize_screen",
-    "mask_topology",
-    "MaskTopology",
-    "read_mask",
-    "save_mesh",
-    "shapes",
-    "silhouette_loss_and_gradient",
-    "subdivide",
-    "transport",
-    "transport_w1",
-    "uniform_laplacian",
-    "vertex_adjacency",
-    "vertex_face_adjacency",
-    "vertex_velocity",
-    "write_mask",
-]
+#: Public name -> the module that defines it. A name equal to its module's last
+#: component (``data``, ``shapes``) is the submodule itself.
+_EXPORTS: dict[str, str] = {
+    # submodules
+    "data": "otsil.data",
+    "shapes": "otsil.shapes",
+    # camera
+    "Camera": "otsil.camera",
+    "backproject": "otsil.camera",
+    "backprojection_matrices": "otsil.camera",
+    # the rasterization baseline
+    "DiffRast": "otsil.diffrast",
+    "antialias": "otsil.diffrast",
+    "antialias_backward": "otsil.diffrast",
+    "opposite_vertices": "otsil.diffrast",
+    "silhouette_loss_and_gradient": "otsil.diffrast",
+    # distributions
+    "coarsen_mask": "otsil.distribution",
+    "coarsen_points": "otsil.distribution",
+    "mask_to_points": "otsil.distribution",
+    # integrators
+    "INTEGRATORS": "otsil.integrators",
+    "Adam": "otsil.integrators",
+    "GradientDescent": "otsil.integrators",
+    "Integrator": "otsil.integrators",
+    "LargeSteps": "otsil.integrators",
+    "large_steps_matrix": "otsil.integrators",
+    "make_integrator": "otsil.integrators",
+    # files
+    "atomic_path": "otsil.io",
+    "load_mesh": "otsil.io",
+    "read_mask": "otsil.io",
+    "save_mesh": "otsil.io",
+    "write_mask": "otsil.io",
+    # Laplacians
+    "cotangent_laplacian": "otsil.laplacian",
+    "dirichlet_energy": "otsil.laplacian",
+    "uniform_laplacian": "otsil.laplacian",
+    # meshes
+    "Mesh": "otsil.mesh",
+    "decimate": "otsil.mesh",
+    "edges": "otsil.mesh",
+    "face_areas": "otsil.mesh",
+    "face_normals": "otsil.mesh",
+    "normalize": "otsil.mesh",
+    "subdivide": "otsil.mesh",
+    "vertex_adjacency": "otsil.mesh",
+    "vertex_face_adjacency": "otsil.mesh",
+    # metrics and the loop
+    "iou": "otsil.metrics",
+    "IterationRecord": "otsil.morph",
+    "MorphResult": "otsil.morph",
+    "morph": "otsil.morph",
+    # rasterization
+    "Fragments": "otsil.raster",
+    "MaskTopology": "otsil.raster",
+    "Raster": "otsil.raster",
+    "mask_topology": "otsil.raster",
+    "rasterize": "otsil.raster",
+    "rasterize_mask": "otsil.raster",
+    "rasterize_screen": "otsil.raster",
+    # strategies
+    "STRATEGIES": "otsil.strategies",
+    "Centroids": "otsil.strategies",
+    "Pixels": "otsil.strategies",
+    "PixelsW1": "otsil.strategies",
+    "PixelsW2": "otsil.strategies",
+    "Samples": "otsil.strategies",
+    "Strategy": "otsil.strategies",
+    "Target": "otsil.strategies",
+    "VelocityEstimate": "otsil.strategies",
+    "Vertices": "otsil.strategies",
+    "image_velocity": "otsil.strategies",
+    "make_strategy": "otsil.strategies",
+    "vertex_velocity": "otsil.strategies",
+    # optimal transport
+    "DualPotentials": "otsil.transport",
+    "TransportConvergenceWarning": "otsil.transport",
+    "TransportResult": "otsil.transport",
+    "plan_gradient": "otsil.transport",
+    "transport": "otsil.transport",
+    "MassReduction": "otsil.w1",
+    "common_mass_reduction": "otsil.w1",
+    "transport_w1": "otsil.w1",
+}
+
+#: Modules whose import registers strategies in ``STRATEGIES`` (defining a
+#: :class:`Strategy` subclass registers it): loaded with the registry so that
+#: it lists every strategy, the rasterization baseline included.
+_STRATEGY_MODULES = ("otsil.strategies", "otsil.diffrast")
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module_name = _EXPORTS.get(name)
+    if module_name is None:
+        # any submodule, as an eager package would have it after importing it:
+        # ``otsil.render.shade`` works after a bare ``import otsil``
+        if name.startswith("__") or importlib.util.find_spec(f"otsil.{name}") is None:
+            raise AttributeError(f"module 'otsil' has no attribute {name!r}")
+        module_name = f"otsil.{name}"
+    if module_name in _STRATEGY_MODULES:
+        for m in _STRATEGY_MODULES:
+            importlib.import_module(m)
+    module = importlib.import_module(module_name)
+    value = module if module_name == f"otsil.{name}" else getattr(module, name)
+    globals()[name] = value  # later look-ups bypass __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
+

@@ -206,7 +206,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     from otsil.metrics import check_mask
     from otsil.morph import morph
     from otsil.report import write_history
-    from otsil.strategies import Pixels, make_strategy
+    from otsil import Pixels, make_strategy  # the registry with every strategy
 
     target = check_mask(read_mask(args.edited), "edited mask")
     out = Path(args.out)

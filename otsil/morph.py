@@ -238,7 +238,7 @@ def morph(
     from otsil.integrators import make_integrator
     from otsil.multiview import combine_velocities
     from otsil.raster import mask_topology
-    from otsil.strategies import make_strategy
+    from otsil import make_strategy  # through the package: the registry lists every strategy
 
     if iterations < 0:
         raise ValueError(f"iterations must be non-negative, got {iterations}")

@@ -1,0 +1,78 @@
+"""``import otsil`` loads no heavy dependency; the lazy names all resolve.
+
+Each check runs in a fresh interpreter (``sys.modules`` of the test process
+already holds everything). Timings are not tested here: see
+``benchmarks/bench_cold_start.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+import otsil
+
+HEAVY = ("ot", "numba", "trimesh", "matplotlib", "skimage", "scipy")
+
+
+def _fresh(code: str) -> str:
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=False
+    )
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+def _loaded_after(code: str) -> set[str]:
+    out = _fresh(
+        code + f"\nimport json, sys\nprint(json.dumps([m for m in {HEAVY!r} if m in sys.modules]))"
+    )
+    return set(json.loads(out.splitlines()[-1]))
+
+
+def test_import_otsil_loads_no_heavy_dependency():
+    assert _loaded_after("import otsil") == set()
+
+
+def test_cli_help_loads_no_heavy_dependency():
+    code = (
+        "import contextlib, io\n"
+        "from otsil.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    try:\n"
+        "        main(['--help'])\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+    )
+    assert _loaded_after(code) == set()
+
+
+def test_a_lazy_name_loads_only_what_it_needs():
+    # a camera needs numpy only, not the transport solvers
+    assert _loaded_after("import otsil\notsil.Camera.default(8)") == set()
+    assert {"ot"} <= _loaded_after("import otsil\notsil.transport")
+
+
+def test_every_public_name_resolves_and_dir_is_complete():
+    for name in otsil.__all__:
+        assert getattr(otsil, name) is not None
+    assert set(otsil.__all__) <= set(dir(otsil))
+    with pytest.raises(AttributeError, match="no attribute 'not_a_name'"):
+        _ = otsil.not_a_name
+
+
+def test_the_registry_lists_every_strategy_in_a_fresh_process():
+    """The baseline registers itself in its own module; the lazy registry still lists it."""
+    out = _fresh("import otsil\nprint(sorted(otsil.STRATEGIES))")
+    names = set(eval(out))  # a printed list of strings
+    assert {"centroids", "vertices", "pixels", "pixels-w1", "pixels-w2", "diffrast"} <= names
+    out = _fresh("import otsil\nprint(type(otsil.make_strategy('diffrast')).__name__)")
+    assert out.strip() == "DiffRast"
+
+
+def test_submodules_are_reachable_as_attributes():
+    out = _fresh("import otsil\nprint(otsil.render.shade.__name__, otsil.mesh.Mesh.__name__)")
+    assert out.split() == ["shade", "Mesh"]
