@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import sys
+import types
 from typing import Any
 
 __version__ = "0.1.0"
@@ -104,6 +106,9 @@ _EXPORTS: dict[str, str] = {
     "transport_w1": "otsil.w1",
 }
 
+#: The public names that are submodules themselves.
+_SUBMODULES = frozenset({"data", "shapes"})
+
 #: Modules whose import registers strategies in ``STRATEGIES`` (defining a
 #: :class:`Strategy` subclass registers it): loaded with the registry so that
 #: it lists every strategy, the rasterization baseline included.
@@ -124,7 +129,7 @@ def __getattr__(name: str) -> Any:
         for m in _STRATEGY_MODULES:
             importlib.import_module(m)
     module = importlib.import_module(module_name)
-    value = module if module_name == f"otsil.{name}" else getattr(module, name)
+    value = getattr(module, name) if name in _EXPORTS and name not in _SUBMODULES else module
     globals()[name] = value  # later look-ups bypass __getattr__
     return value
 
@@ -132,3 +137,26 @@ def __getattr__(name: str) -> Any:
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_EXPORTS))
 
+
+class _Package(types.ModuleType):
+    """The package's module type: public functions win over same-named submodules.
+
+    Importing a submodule binds it as an attribute of its package. Two public
+    functions share their module's name (``otsil.morph`` in ``otsil/morph.py``,
+    ``otsil.transport`` in ``otsil/transport.py``); once the module is loaded
+    lazily, that binding would shadow the function, which an eager package
+    bound last. Here the function is bound instead.
+    """
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if (
+            isinstance(value, types.ModuleType)
+            and name not in _SUBMODULES
+            and _EXPORTS.get(name) == value.__name__
+            and hasattr(value, name)
+        ):
+            value = getattr(value, name)
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package

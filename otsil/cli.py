@@ -200,13 +200,13 @@ def _animation_frame(mesh, camera, target, resolution: int):
 def cmd_animate(args: argparse.Namespace) -> int:
     import imageio.v3 as iio
 
+    from otsil import Pixels, make_strategy  # the registry with every strategy
     from otsil.camera import Camera
     from otsil.integrators import INTEGRATORS
     from otsil.io import atomic_path, read_mask, save_mesh
     from otsil.metrics import check_mask
     from otsil.morph import morph
     from otsil.report import write_history
-    from otsil import Pixels, make_strategy  # the registry with every strategy
 
     target = check_mask(read_mask(args.edited), "edited mask")
     out = Path(args.out)

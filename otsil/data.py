@@ -232,8 +232,8 @@ def load(name: str) -> Mesh:
     return load_mesh(path(name))
 
 
-def resolve_mesh(spec: str | os.PathLike) -> Mesh:
-    """Load a mesh named on the command line: a registry name, else a file path.
+def resolve_mesh(spec) -> Mesh:
+    """Load a mesh named on the command line (a registry name, else a file path), or coerce one.
 
     Names have no extension and mesh files need one, so the two cannot clash:
     a string in :func:`names` is always the registry's (write ``./torus.obj``
@@ -241,9 +241,10 @@ def resolve_mesh(spec: str | os.PathLike) -> Mesh:
 
     Parameters
     ----------
-    spec : str or os.PathLike
+    spec : str, os.PathLike, Mesh or mesh-like
         One of :func:`names`, or a path to a mesh file in any format of
-        :func:`otsil.load_mesh`.
+        :func:`otsil.load_mesh`; or an object :meth:`Mesh.coerce` accepts (a
+        ``trimesh.Trimesh``, a ``(vertices, faces)`` pair, …).
 
     Returns
     -------
@@ -254,12 +255,18 @@ def resolve_mesh(spec: str | os.PathLike) -> Mesh:
     ValueError
         If ``spec`` is neither a known name nor an existing file (the message
         lists the names), or if loading fails.
+    TypeError
+        If ``spec`` is an object :meth:`Mesh.coerce` does not accept.
 
     Examples
     --------
     >>> resolve_mesh("box").n_faces
     12
     """
+    if isinstance(spec, Mesh):
+        return spec
+    if not isinstance(spec, str | os.PathLike):
+        return Mesh.coerce(spec)  # trimesh objects, (V, F) pairs, anything with .vertices/.faces
     if isinstance(spec, str) and spec in names():
         return load(spec)
     p = Path(spec)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -49,6 +50,15 @@ class Mesh:
         an empty face list.
     TypeError
         If faces are not integers.
+
+    Notes
+    -----
+    ``vertices`` and ``faces`` are read-only views of the mesh's own buffers:
+    numpy refuses writes through them, but a library that takes the raw buffer
+    pointer (VTK through pyvista's ``PolyData.from_regular_faces``, for one)
+    ignores the flag and would change the mesh in place. Give such libraries
+    :meth:`to_arrays` or :meth:`to_trimesh`, which copy. Construction copies
+    too, so a mesh never shares memory with the arrays it was built from.
 
     Examples
     --------
@@ -102,6 +112,92 @@ class Mesh:
     @property
     def n_faces(self) -> int:
         return len(self.faces)
+
+    @classmethod
+    def coerce(cls, obj: Any) -> Mesh:
+        """A mesh from another library's object, or from a ``(vertices, faces)`` pair.
+
+        Accepted: a :class:`Mesh` (returned as it is); anything with
+        ``.vertices`` and ``.faces`` arrays (``trimesh.Trimesh``, Open3D's
+        ``TriangleMesh`` after ``np.asarray`` of each, a namedtuple…); anything
+        with ``.points`` and ``.regular_faces`` (a triangulated
+        ``pyvista.PolyData``); a pair ``(V, F)`` of array-likes. The arrays are
+        copied and validated as by the constructor. File paths and registry
+        names are :func:`otsil.data.resolve_mesh`'s business.
+
+        Parameters
+        ----------
+        obj : Mesh, mesh-like object or (V, F) pair
+
+        Returns
+        -------
+        Mesh
+
+        Raises
+        ------
+        TypeError
+            For any other object (a ``trimesh.Scene`` included: it holds
+            several meshes; pass ``scene.to_geometry()``).
+        ValueError
+            If the arrays do not make a valid mesh.
+
+        Examples
+        --------
+        >>> Mesh.coerce(([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])).n_faces
+        1
+        """
+        if isinstance(obj, Mesh):
+            return obj
+        if hasattr(obj, "vertices") and hasattr(obj, "faces"):
+            return cls(np.asarray(obj.vertices), np.asarray(obj.faces))
+        if hasattr(obj, "points") and hasattr(obj, "regular_faces"):
+            return cls(np.asarray(obj.points), np.asarray(obj.regular_faces))
+        if hasattr(obj, "geometry") and hasattr(obj, "graph"):
+            raise TypeError(
+                "a trimesh.Scene holds several meshes; pass one mesh, "
+                "e.g. scene.to_geometry() (all of them merged)"
+            )
+        if isinstance(obj, tuple | list) and len(obj) == 2:
+            return cls(obj[0], obj[1])
+        raise TypeError(
+            f"cannot make a mesh from a {type(obj).__name__}; give an otsil.Mesh, a "
+            "trimesh.Trimesh (or anything with .vertices and .faces), a (vertices, faces) "
+            "pair, a mesh file path or a registry name"
+        )
+
+    @classmethod
+    def from_trimesh(cls, tm: Any) -> Mesh:
+        """The mesh of a ``trimesh.Trimesh`` (copied; trimesh's own processing is kept).
+
+        Equivalent to :meth:`coerce` for a Trimesh; named for discoverability.
+        """
+        return cls.coerce(tm)
+
+    def to_trimesh(self):
+        """A ``trimesh.Trimesh`` with copies of the vertices and faces (``process=False``).
+
+        trimesh is imported here, not when otsil is: it is a dependency, but
+        not a cheap import.
+        """
+        import trimesh
+
+        vertices, faces = self.to_arrays()
+        return trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+
+    def to_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Writable copies ``(vertices, faces)``, float64 (V, 3) and int64 (F, 3).
+
+        What to hand another library: writing into them leaves the mesh as it is.
+
+        Examples
+        --------
+        >>> m = Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+        >>> v, f = m.to_arrays()
+        >>> v[0, 0] = 5.0
+        >>> float(m.vertices[0, 0])
+        0.0
+        """
+        return self.vertices.copy(), self.faces.copy()
 
     def with_vertices(self, vertices: np.ndarray) -> Mesh:
         """Same connectivity, new positions (the result has no source path)."""

@@ -99,12 +99,15 @@ def prepare_target(target, camera: Camera | None, resolution, normalize: bool):
     mask array or image file is used as it is, its size setting the resolution.
     """
     from otsil.data import resolve_mesh
+    from otsil.interop import is_pil_image, mask_from_image
     from otsil.io import read_mask
     from otsil.metrics import check_mask
     from otsil.raster import rasterize
 
     if _is_image(target):
         target = read_mask(target)
+    elif is_pil_image(target):
+        target = mask_from_image(target)
     if isinstance(target, np.ndarray):
         mask = check_mask(target, "target mask")
         h, w = mask.shape
@@ -234,11 +237,11 @@ def morph(
     -------
     MorphResult
     """
+    from otsil import make_strategy  # through the package: the registry lists every strategy
     from otsil.data import resolve_mesh
     from otsil.integrators import make_integrator
     from otsil.multiview import combine_velocities
     from otsil.raster import mask_topology
-    from otsil import make_strategy  # through the package: the registry lists every strategy
 
     if iterations < 0:
         raise ValueError(f"iterations must be non-negative, got {iterations}")

@@ -76,3 +76,15 @@ def test_the_registry_lists_every_strategy_in_a_fresh_process():
 def test_submodules_are_reachable_as_attributes():
     out = _fresh("import otsil\nprint(otsil.render.shade.__name__, otsil.mesh.Mesh.__name__)")
     assert out.split() == ["shade", "Mesh"]
+
+
+def test_functions_named_like_their_modules_stay_functions():
+    """``otsil.morph`` and ``otsil.transport`` are functions even after their modules load."""
+    code = (
+        "import otsil\n"
+        "from otsil.morph import MorphResult\n"
+        "import otsil.transport\n"
+        "print(callable(otsil.morph) and not isinstance(otsil.morph, type(otsil)),"
+        " otsil.transport.__name__, otsil.data.__name__)"
+    )
+    assert _fresh(code).split() == ["True", "transport", "otsil.data"]
