@@ -17,7 +17,17 @@ from typing import Literal
 
 import numpy as np
 
-__all__ = ["Camera", "backproject", "backprojection_matrices", "LIFT_MODES", "DEFAULT_LIFT"]
+__all__ = [
+    "Camera",
+    "backproject",
+    "backprojection_matrices",
+    "LIFT_MODES",
+    "DEFAULT_LIFT",
+    "GLCamera",
+    "PyTorch3DCamera",
+    "opengl_matrices",
+    "pytorch3d_camera",
+]
 
 LIFT_MODES = ("pinv", "transpose")
 #: How image-space velocities become world-space ones unless told otherwise.
@@ -279,6 +289,21 @@ class Camera:
         """
         return backproject(self.jacobian(points), duv, mode)
 
+    # -- other libraries' conventions ----------------------------------------
+    def to_opengl(self, near: float = 0.1, far: float = 100.0, y_down: bool = False) -> GLCamera:
+        """Projection and view matrices in OpenGL's (and nvdiffrast's) clip-space convention.
+
+        See :func:`opengl_matrices`.
+        """
+        return opengl_matrices(self, near, far, y_down)
+
+    def to_pytorch3d(self) -> PyTorch3DCamera:
+        """PyTorch3D's R, T, focal length and principal point (NDC) for this camera.
+
+        See :func:`pytorch3d_camera`.
+        """
+        return pytorch3d_camera(self)
+
     def __repr__(self) -> str:
         kind = "orthographic" if self.orthographic else "perspective"
         return (
@@ -341,3 +366,198 @@ def backproject(jac: np.ndarray, duv, mode: Literal["pinv", "transpose"] = DEFAU
     """
     duv = np.asarray(duv, dtype=np.float64)
     return np.einsum("nkc,nc->nk", backprojection_matrices(jac, mode), duv)
+
+
+# -- conversions to other renderers' conventions ----------------------------------
+#: otsil's camera frame (x right, y down, z forward) to OpenGL's eye space (x right,
+#: y up, the camera looking down -z) and to PyTorch3D's view space (x left, y up,
+#: z forward): both are a flip of two axes, a rotation by 180 degrees.
+_TO_GL_EYE = np.diag([1.0, -1.0, -1.0])
+_TO_P3D_VIEW = np.diag([-1.0, -1.0, 1.0])
+
+
+@dataclass(frozen=True, eq=False)
+class GLCamera:
+    """A camera as OpenGL / nvdiffrast matrices (column vectors): ``clip = P V [p, 1]``.
+
+    Attributes
+    ----------
+    projection : ndarray, shape (4, 4)
+        Eye space to clip space.
+    view : ndarray, shape (4, 4)
+        World to eye space (x right, y up, looking down −z).
+    resolution : (W, H)
+        The image size the matrices map onto ``[−1, 1]²``.
+    y_down : bool
+        Whether clip y was negated so that image row 0 is otsil's top row (see
+        :func:`opengl_matrices`).
+    """
+
+    projection: np.ndarray
+    view: np.ndarray
+    resolution: tuple[int, int]
+    y_down: bool
+
+    @property
+    def mvp(self) -> np.ndarray:
+        """``projection @ view``, the matrix to give the vertex positions (world, model = I)."""
+        return self.projection @ self.view
+
+    def clip(self, points) -> np.ndarray:
+        """Homogeneous clip coordinates (N, 4) of world points (N, 3): what nvdiffrast takes.
+
+        nvdiffrast's ``rasterize`` wants float32 ``(1, N, 4)``; convert with
+        ``torch.from_numpy(c.astype(np.float32))[None]``.
+        """
+        p = np.asarray(points, dtype=np.float64)
+        return np.column_stack([p, np.ones(len(p))]) @ self.mvp.T
+
+
+@dataclass(frozen=True, eq=False)
+class PyTorch3DCamera:
+    """A camera in PyTorch3D's conventions, as plain numpy arrays.
+
+    PyTorch3D maps world points (row vectors) to its view space by
+    ``X_view = X_world @ R + T`` (view: +X left, +Y up, +Z forward), then to
+    NDC by ``x = fx X/Z + px``, ``y = fy Y/Z + py`` (``OrthographicCameras``:
+    ``fx X + px``), with the shorter image side spanning ``[−1, 1]``; its
+    screen space has (0, 0) at the top-left corner of the top-left pixel.
+
+    Attributes
+    ----------
+    R : ndarray, shape (3, 3)
+    T : ndarray, shape (3,)
+    focal_length : (fx, fy)
+        In NDC units (``in_ndc=True``).
+    principal_point : (px, py)
+        In NDC units.
+    image_size : (H, W)
+        PyTorch3D's order.
+    orthographic : bool
+        Use ``OrthographicCameras`` rather than ``PerspectiveCameras``.
+    """
+
+    R: np.ndarray
+    T: np.ndarray
+    focal_length: tuple[float, float]
+    principal_point: tuple[float, float]
+    image_size: tuple[int, int]
+    orthographic: bool
+
+    def kwargs(self) -> dict:
+        """Keyword arguments for ``PerspectiveCameras`` / ``OrthographicCameras`` (batch of one).
+
+        Plain nested lists, which those constructors turn into tensors:
+        ``PerspectiveCameras(**cam.kwargs(), device=...)``.
+        """
+        return {
+            "R": [self.R.tolist()],
+            "T": [self.T.tolist()],
+            "focal_length": [list(self.focal_length)],
+            "principal_point": [list(self.principal_point)],
+            "image_size": [list(self.image_size)],
+            "in_ndc": True,
+        }
+
+
+def opengl_matrices(
+    camera: Camera, near: float = 0.1, far: float = 100.0, y_down: bool = False
+) -> GLCamera:
+    """OpenGL projection and view matrices that reproduce ``camera``'s pixels.
+
+    In OpenGL's convention, which nvdiffrast follows, normalised device
+    coordinates run from −1 at the left and bottom to +1 at the right and top,
+    and an image is stored bottom-up: row 0 of nvdiffrast's output is clip
+    ``y = −1``. A point that otsil projects to pixel position ``(u, v)`` (y
+    down) lands at NDC ``(2u/W − 1, 1 − 2v/H)``, which is row ``H − 1 − i``
+    of nvdiffrast's image for otsil's row ``i``: flip the rendered image
+    vertically (``img.flip(1)`` on nvdiffrast's ``(B, H, W, C)``) to compare.
+    With ``y_down=True`` clip y is negated instead, so nvdiffrast's rows are
+    otsil's rows as they are; that mirrors the image, and triangles wound
+    counter-clockwise on screen appear clockwise to the rasterizer.
+
+    Depth maps to NDC z in ``[−1, 1]`` between ``near`` and ``far`` (OpenGL's
+    ``glFrustum`` / ``glOrtho`` form); outside that range points are clipped.
+
+    Parameters
+    ----------
+    camera : Camera
+    near, far : float
+        Clipping depths, ``0 < near < far`` for a perspective camera
+        (``near < far`` for an orthographic one), in world units along the
+        viewing direction.
+    y_down : bool
+        Negate clip y (see above).
+
+    Returns
+    -------
+    GLCamera
+
+    Examples
+    --------
+    >>> cam = Camera.default(64)
+    >>> c = cam.to_opengl().clip([[0.0, 0.0, 0.0]])
+    >>> (c[0, :2] / c[0, 3]).round(12).tolist()  # the image centre
+    [0.0, 0.0]
+    """
+    near, far = float(near), float(far)
+    if not near < far or (not camera.orthographic and near <= 0):
+        raise ValueError(
+            f"need 0 < near < far (near < far for an orthographic camera), got near={near}, "
+            f"far={far}"
+        )
+    w, h = camera.resolution
+    f = camera.focal
+    cx, cy = camera.principal
+    view = np.eye(4)
+    view[:3, :3] = _TO_GL_EYE @ camera.rotation
+    view[:3, 3] = -view[:3, :3] @ camera.eye
+    proj = np.zeros((4, 4))
+    depth = far - near
+    if camera.orthographic:
+        # x_ndc = 2 (f X + cx) / W - 1 and y_ndc = 1 - 2 (f Y_down + cy) / H, with w = 1
+        proj[0, 0], proj[0, 3] = 2 * f / w, 2 * cx / w - 1
+        proj[1, 1], proj[1, 3] = 2 * f / h, 1 - 2 * cy / h
+        proj[2, 2], proj[2, 3] = -2 / depth, -(far + near) / depth
+        proj[3, 3] = 1.0
+    else:
+        # the same with w = -z_eye = depth, so the principal point terms go to column 2
+        proj[0, 0], proj[0, 2] = 2 * f / w, 1 - 2 * cx / w
+        proj[1, 1], proj[1, 2] = 2 * f / h, 2 * cy / h - 1
+        proj[2, 2], proj[2, 3] = -(far + near) / depth, -2 * far * near / depth
+        proj[3, 2] = -1.0
+    if y_down:
+        proj[1] = -proj[1]
+    return GLCamera(proj, view, (w, h), bool(y_down))
+
+
+def pytorch3d_camera(camera: Camera) -> PyTorch3DCamera:
+    """``camera`` in PyTorch3D's conventions (see :class:`PyTorch3DCamera`).
+
+    PyTorch3D's screen point ``(W/2 − s x, H/2 − s y)``, ``s = min(W, H)/2``,
+    of NDC ``(x, y)`` is otsil's pixel position of the same world point, so
+    ``fx = fy = f / s`` and ``p = ((W/2 − cx) / s, (H/2 − cy) / s)``; the
+    view rotation is otsil's with its x and y axes negated, transposed for
+    row vectors.
+
+    Examples
+    --------
+    >>> c = Camera.default(64).to_pytorch3d()
+    >>> c.principal_point, c.T.round(12).tolist() == [0, 0, 3.5]
+    ((0.0, 0.0), True)
+    """
+    w, h = camera.resolution
+    s = min(w, h) / 2.0
+    cx, cy = camera.principal
+    rot = _TO_P3D_VIEW @ camera.rotation  # world to PyTorch3D view, column vectors
+    R = rot.T.copy()
+    T = -rot @ camera.eye
+    f = camera.focal / s
+    return PyTorch3DCamera(
+        R=R,
+        T=T,
+        focal_length=(f, f),
+        principal_point=((w / 2.0 - cx) / s, (h / 2.0 - cy) / s),
+        image_size=(h, w),
+        orthographic=camera.orthographic,
+    )
