@@ -185,30 +185,14 @@ def _ply_header(path: Path) -> tuple[str, list[tuple[str, int, list[list[str]]]]
     return fmt, elements, offset
 
 
-def _strips_to_triangles(strips: np.ndarray) -> np.ndarray:
-    """Triangles of triangle strips in one index list separated by -1.
+def _check_strip_ply(path: Path, fmt: str, elements, offset: int) -> None:
+    """Check a strip PLY before libigl reads it: binary, whole, with a triangle's worth of strips.
 
-    Triangle k of a strip is (s[k], s[k+1], s[k+2]) for even k and
-    (s[k+1], s[k], s[k+2]) for odd k, so all share the first one's winding;
-    degenerate triangles (a repeated index, used to join strips) are dropped.
+    libigl reads a truncated file on silently and crashes the process (a
+    segmentation fault) on strip lists of fewer than two indices, so the data
+    is walked here first: fixed-size elements are skipped by size, list
+    elements by their counts.
     """
-    s = np.asarray(strips, dtype=np.int64)
-    if len(s) < 3:
-        return np.empty((0, 3), dtype=np.int64)
-    k = np.arange(len(s) - 2)
-    a, b, c = s[:-2], s[1:-1], s[2:]
-    valid = (a >= 0) & (b >= 0) & (c >= 0)
-    # Position of each index within its strip: distance from the last separator.
-    sep = np.where(s < 0, np.arange(len(s)), -1)
-    start = np.maximum.accumulate(sep) + 1
-    odd = ((k - start[:-2]) % 2).astype(bool)
-    tri = np.stack([np.where(odd, b, a), np.where(odd, a, b), c], axis=1)[valid]
-    keep = (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 2] != tri[:, 0])
-    return tri[keep]
-
-
-def _load_ply_tristrips(path: Path, fmt: str, elements, offset: int) -> tuple[np.ndarray, ...]:
-    """Vertices and triangles of a binary PLY whose faces are a ``tristrips`` element."""
     if fmt not in ("binary_little_endian", "binary_big_endian"):
         raise ValueError(
             f"{path}: PLY triangle strips are supported in binary files only, this one is "
@@ -216,55 +200,50 @@ def _load_ply_tristrips(path: Path, fmt: str, elements, offset: int) -> tuple[np
         )
     order = "<" if fmt == "binary_little_endian" else ">"
     raw = path.read_bytes()
-    pos = offset
-    vertices = strips = None
+    pos, n_strip_indices = offset, 0
+    short = ValueError(f"{path}: PLY data ends early (truncated file); re-download it")
     for name, count, props in elements:
-        is_list = [p[0] == "list" for p in props]
-        if not any(is_list):
-            try:
-                dtype = np.dtype([(p[-1], order + _PLY_TYPES[p[0]]) for p in props])
-            except KeyError as err:
-                raise ValueError(
-                    f"{path}: unknown PLY property type {err}; file is corrupt"
-                ) from None
-            end = pos + count * dtype.itemsize
-            if end > len(raw):
-                raise ValueError(f"{path}: PLY data ends early (truncated file); re-download it")
-            table = np.frombuffer(raw, dtype=dtype, count=count, offset=pos)
-            pos = end
-            if name == "vertex":
-                if not {"x", "y", "z"} <= set(dtype.names):
-                    raise ValueError(f"{path}: PLY vertices lack x, y, z; file is corrupt")
-                vertices = np.stack([table[c].astype(np.float64) for c in "xyz"], axis=1)
-        elif len(props) == 1 and name == "tristrips":
-            count_t = np.dtype(order + _PLY_TYPES.get(props[0][1], "i4"))
-            item_t = np.dtype(order + _PLY_TYPES.get(props[0][2], "i4"))
-            parts = []
-            for _ in range(count):
-                if pos + count_t.itemsize > len(raw):
-                    raise ValueError(
-                        f"{path}: PLY data ends early (truncated file); re-download it"
-                    )
-                n = int(np.frombuffer(raw, dtype=count_t, count=1, offset=pos)[0])
-                pos += count_t.itemsize
-                if n < 0 or pos + n * item_t.itemsize > len(raw):
-                    raise ValueError(
-                        f"{path}: PLY data ends early (truncated file); re-download it"
-                    )
-                parts.append(np.frombuffer(raw, dtype=item_t, count=n, offset=pos))
-                pos += n * item_t.itemsize
-            # Separate the strip lists so no strip runs into the next element's.
-            strips = np.concatenate([np.append(p.astype(np.int64), -1) for p in parts] or [[]])
-        else:
+        try:
+            if not any(p[0] == "list" for p in props):
+                pos += count * sum(np.dtype(_PLY_TYPES[p[0]]).itemsize for p in props)
+                continue
+            count_t = np.dtype(order + _PLY_TYPES[props[0][1]])
+            item_size = np.dtype(_PLY_TYPES[props[0][2]]).itemsize
+        except (KeyError, IndexError) as err:
+            raise ValueError(f"{path}: bad PLY property {err}; file is corrupt") from None
+        if len(props) != 1 or name != "tristrips":
             raise ValueError(
-                f"{path}: PLY element '{name}' with list properties comes before the strips; "
+                f"{path}: PLY element '{name}' has list properties besides the strips; "
                 "only vertex and tristrips elements are supported in strip files"
             )
-    if vertices is None or strips is None:
-        raise ValueError(f"{path}: PLY strip file lacks a vertex or tristrips element")
-    if strips.size and strips.max() >= len(vertices):
-        raise ValueError(f"{path}: PLY strips index past the {len(vertices)} vertices; corrupt")
-    return vertices, _strips_to_triangles(strips)
+        for _ in range(count):
+            if pos + count_t.itemsize > len(raw):
+                raise short
+            n = int(np.frombuffer(raw, dtype=count_t, count=1, offset=pos)[0])
+            if n < 0:
+                raise ValueError(f"{path}: negative PLY list length; file is corrupt")
+            pos += count_t.itemsize + n * item_size
+            n_strip_indices += n
+    if pos > len(raw):
+        raise short
+    if n_strip_indices < 3:
+        raise ValueError(f"{path} holds no triangle faces (strips of {n_strip_indices} indices)")
+
+
+def _load_ply_tristrips(path: Path, fmt: str, elements, offset: int) -> tuple[np.ndarray, ...]:
+    """Vertices and triangles of a binary PLY whose faces are a ``tristrips`` element, by libigl.
+
+    libigl's reader splits the strips at -1 and flips every other triangle back
+    to its strip's winding. It keeps the degenerate triangles (a repeated
+    index) that join strips, which are dropped here.
+    """
+    import igl
+
+    _check_strip_ply(path, fmt, elements, offset)
+    vertices, faces = igl.read_triangle_mesh(str(path))[:2]
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    a, b, c = faces.T
+    return np.asarray(vertices, dtype=np.float64), faces[(a != b) & (b != c) & (c != a)]
 
 
 def load_mesh(path: str | os.PathLike) -> Mesh:
@@ -276,8 +255,8 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     which repeat a vertex per corner or per attribute seam, have exactly
     coincident vertices merged (kept in order of first use). GLB scenes are
     flattened: every geometry, placed by its node transform, in one mesh.
-    PLY files whose faces are a ``tristrips`` element (e.g. Igea) are decoded
-    here, since trimesh reads them as point clouds: strips are split at -1,
+    PLY files whose faces are a ``tristrips`` element (e.g. Igea) are read by
+    libigl, since trimesh reads them as point clouds: strips are split at -1,
     every other triangle of a strip is flipped back to the strip's winding and
     degenerate triangles are dropped.
 

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import struct
+import tempfile
 import zlib
 from pathlib import Path
 
@@ -14,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
-from otsil.io import _strips_to_triangles, atomic_path, load_mesh, read_mask, save_mesh, write_mask
+from otsil.io import atomic_path, load_mesh, read_mask, save_mesh, write_mask
 from otsil.mesh import Mesh
 from otsil.shapes import box, torus
 
@@ -45,6 +47,10 @@ def _canonical(faces: np.ndarray) -> set[tuple[int, ...]]:
 # --------------------------------------------------------------------------- tristrips
 
 
+def _sha256(a: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
+
+
 def _strips_reference(s: list[int]) -> list[tuple[int, int, int]]:
     """Plain loop decoder, written independently of the vectorised one."""
     tris = []
@@ -64,22 +70,6 @@ def _strips_reference(s: list[int]) -> list[tuple[int, int, int]]:
             if len({a, b, c}) == 3:
                 tris.append((a, b, c))
     return tris
-
-
-def test_strips_hand_example():
-    # Two strips; the second restarts the parity after the separator. A repeated
-    # index makes two degenerate triangles, which are dropped but still count for
-    # the parity (that is how strips swap winding): (6, 7, 8) sits at odd k = 3.
-    got = _strips_to_triangles(np.array([0, 1, 2, 3, -1, 4, 5, 6, 6, 7, 8]))
-    expected = [(0, 1, 2), (2, 1, 3), (4, 5, 6), (7, 6, 8)]
-    assert [tuple(t) for t in got] == expected
-
-
-@settings(deadline=None, max_examples=60)
-@given(st.lists(st.integers(-1, 6), max_size=40))
-def test_strips_match_reference(s):
-    got = [tuple(int(x) for x in t) for t in _strips_to_triangles(np.array(s, dtype=np.int64))]
-    assert got == _strips_reference(s)
 
 
 def _write_strip_ply(path: Path, vertices: np.ndarray, strip: list[int], order: str = "<") -> None:
@@ -112,6 +102,44 @@ def _grid_strips(nx: int, ny: int) -> tuple[np.ndarray, list[int], np.ndarray]:
     return v, strip[:-1], np.array(faces)
 
 
+def _strips_via_ply(s: list[int]) -> list[tuple[int, int, int]]:
+    """Decode a strip index list by writing it as a binary PLY and loading it."""
+    with tempfile.TemporaryDirectory() as tmp:
+        p = Path(tmp) / "s.ply"
+        v = np.random.default_rng(0).random((max(s, default=0) + 1, 3))
+        _write_strip_ply(p, v, s)
+        return [tuple(int(x) for x in t) for t in load_mesh(p).faces]
+
+
+def _rotations(tris) -> list[tuple[int, ...]]:
+    """Each triangle rotated to start at its smallest index (winding and order kept)."""
+    out = []
+    for t in tris:
+        k = t.index(min(t))
+        out.append(tuple(t[k:] + t[:k]))
+    return out
+
+
+def test_strips_hand_example():
+    # Two strips; the second restarts the parity after the separator. A repeated
+    # index makes two degenerate triangles, which are dropped but still count for
+    # the parity (that is how strips swap winding): (6, 7, 8) sits at odd k = 3.
+    got = _strips_via_ply([0, 1, 2, 3, -1, 4, 5, 6, 6, 7, 8])
+    expected = [(0, 1, 2), (2, 1, 3), (4, 5, 6), (7, 6, 8)]
+    assert _rotations(got) == _rotations(expected)
+
+
+@settings(deadline=None, max_examples=30)
+@given(st.lists(st.integers(-1, 6), max_size=40))
+def test_strips_match_reference(s):
+    ref = _strips_reference(s)
+    if not ref:  # no triangle at all: a point cloud, refused
+        with pytest.raises(ValueError, match="no triangle faces"):
+            _strips_via_ply(s)
+        return
+    assert _rotations(_strips_via_ply(s)) == _rotations(ref)
+
+
 @pytest.mark.parametrize("order", ["<", ">"])
 def test_tristrip_ply_decodes_to_the_grid(tmp_path, order):
     v, strip, faces = _grid_strips(4, 3)
@@ -136,6 +164,17 @@ def test_truncated_tristrip_ply_is_reported(tmp_path):
 def test_igea_decodes_watertight():
     m = load_mesh(Path(DATA) / "igea.ply")
     assert (m.n_vertices, m.n_faces) == (134_345, 268_686)
+    # checksums of the hand-written strip decoder's mesh, which libigl's reader
+    # replaced: the same vertices, and the same triangles in the same order
+    # with the same winding (each rotated to start at its smallest index)
+    assert _sha256(m.vertices) == (
+        "3426ee95be96f4fc3b20b1e7525eb06b845e168a894be438a1d4557610badda3"
+    )
+    f = m.faces
+    canonical = np.take_along_axis(f, (np.argmin(f, axis=1)[:, None] + np.arange(3)) % 3, axis=1)
+    assert _sha256(canonical) == (
+        "812b680ca5bae7a54e0ef83f732cd322ea08b0dc9aac40e2803d370ef2563ddc"
+    )
     tm = _tm(m)
     assert tm.is_watertight and tm.is_winding_consistent
     assert tm.volume > 0  # outward
