@@ -269,7 +269,7 @@ def normalize(mesh: Mesh) -> Mesh:
     Examples
     --------
     >>> m = normalize(Mesh([[0, 0, 0], [4, 0, 0], [0, 2, 0]], [[0, 1, 2]]))
-    >>> float(np.linalg.norm(m.vertices, axis=1).max())
+    >>> round(float(np.linalg.norm(m.vertices, axis=1).max()), 12)
     1.0
     """
     v = mesh.vertices

@@ -48,4 +48,4 @@ def iou(a, b) -> float:
     union = np.count_nonzero(a | b)
     if union == 0:
         return 1.0
-    return np.count_nonzero(a & b) / union
+    return float(np.count_nonzero(a & b) / union)  # a Python float, as annotated
