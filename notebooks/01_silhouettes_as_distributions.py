@@ -29,6 +29,9 @@
 #    mass and the centre of mass, and see why that is the right way to make a
 #    big target small.
 #
+# Equations are numbered as in the paper otsil implements, *Projective Shape
+# Metamorphosis With Optimal Transport* ("the paper" below).
+#
 # Pixel convention, used everywhere in otsil: pixel (row *i*, column *j*) has
 # its centre at (*j* + ½, *i* + ½) in pixel units, x to the right, y down.
 
@@ -90,6 +93,14 @@ plt.show()
 
 # %% [markdown]
 # ## From a mask to a distribution (Eq. 8)
+#
+# The silhouette renderer (Eq. 2) is the indicator of the rays that hit the
+# surface, $\mathcal{R}_{\text{sil}}(C, \theta; x) = \mathcal{V}(x; C, \theta)
+# \in \{0, 1\}$. A mask $I$ with $N$ foreground pixels $(i_k, j_k)$ becomes
+# the empirical distribution of their centres (Eq. 8),
+#
+# $$\mathfrak{D}(I) = \sum_{k=1}^{N} \frac{1}{N}\, \delta_{x_k}, \qquad
+# x_k = \big(j_k + \tfrac12,\; i_k + \tfrac12\big).$$
 #
 # `mask_to_points` returns the pixel centres of the foreground, shape (N, 2)
 # in (x, y) pixel units, and uniform masses 1/N. At a tiny resolution the

@@ -27,12 +27,27 @@
 # - that on pixel grids the optimal plan is **not unique**: two exact solves
 #   of the same problem can return different gradients with the same cost.
 #
-# With plan P (rows sum to the source masses aᵢ), the returned gradient is,
-# the plan held fixed (envelope theorem):
+# Equations are numbered as in the paper otsil implements, *Projective Shape
+# Metamorphosis With Optimal Transport* ("the paper" below).
 #
-# - p = 2: ∇ᵢ = 2 (aᵢ xᵢ − Σⱼ Pᵢⱼ yⱼ), so −∇ᵢ / (2aᵢ) = ŷᵢ − xᵢ, the step to the
-#   barycentric target ŷᵢ = Σⱼ Pᵢⱼ yⱼ / aᵢ;
-# - p = 1: ∇ᵢ = Σⱼ Pᵢⱼ (xᵢ − yⱼ)/|xᵢ − yⱼ|, a mass-weighted mean of unit vectors.
+# For source points $x_i$ with masses $a_i$ and target points $y_j$ with masses
+# $b_j$, the discrete Kantorovich problem (Eq. 3–4, 6) is
+#
+# $$W_p^p = \min_{P \ge 0} \sum_{i,j} P_{ij}\, \|x_i - y_j\|^p
+# \quad \text{s.t.} \quad \sum_j P_{ij} = a_i, \quad \sum_i P_{ij} = b_j .$$
+#
+# With the optimal plan $P$ held fixed (envelope theorem), the returned
+# gradient is
+#
+# $$p = 2:\quad \nabla_i = 2\Big(a_i x_i - \sum_j P_{ij} y_j\Big), \qquad
+# -\frac{\nabla_i}{2 a_i} = \hat y_i - x_i, \quad
+# \hat y_i = \frac{1}{a_i} \sum_j P_{ij}\, y_j ,$$
+#
+# the step to the barycentric target $\hat y_i$, and
+#
+# $$p = 1:\quad \nabla_i = \sum_j P_{ij}\, \frac{x_i - y_j}{\|x_i - y_j\|},$$
+#
+# a mass-weighted mean of unit vectors.
 
 # %%
 import matplotlib.pyplot as plt
@@ -128,7 +143,13 @@ plt.show()
 # %% [markdown]
 # ## Entropic transport: the blur
 #
-# `solver="sinkhorn"` adds an entropy term ε·KL(P | a⊗b) with ε = blur^p
+# `solver="sinkhorn"` adds an entropy term (the paper's Eq. 5, written with
+# the relative entropy to the product of the marginals),
+#
+# $$\min_{P} \sum_{i,j} P_{ij}\, \|x_i - y_j\|^p
+# + \varepsilon\, \mathrm{KL}(P \,\|\, a \otimes b), \qquad
+# \varepsilon = \text{blur}^p$$
+#
 # (pixels to the power p). Its plan is unique and spreads each point's mass
 # over a neighbourhood of about `blur` pixels, so the barycentric targets
 # contract towards the interior of the target; as blur → 0 the cost tends to

@@ -41,6 +41,26 @@
 # samples, at the vertex velocities they produce (projected back into the
 # image), and at the two choices of lift: the chain rule Jᵀ and the
 # pseudo-inverse J⁺.
+#
+# Equations are numbered as in the paper otsil implements, *Projective Shape
+# Metamorphosis With Optimal Transport* ("the paper" below).
+#
+# The velocity of the mesh parameters is the lifted transport gradient
+# (Eq. 7), $\partial\theta / \partial t = (\mathfrak{L} \circ \nabla)\,
+# W^p(\mathcal{S}(\theta), \mathcal{T}(I))$, with, per strategy,
+#
+# $$\text{vertices: } \mathcal{S}(\theta) = \{C \cdot v_i\},\;
+# \mathfrak{L}(p, v) = C^{-T} \nabla_p W^2 \quad \text{(Eq. 11–12)},$$
+#
+# $$\text{centroids: } \mathcal{S}(\theta) = \{C \cdot c_i\},\;
+# \mathfrak{L}(p, v) = \frac{1}{|T|}\, C^{-T} \nabla_p W^2 \quad \text{(Eq. 13–14)},$$
+#
+# $$\text{pixels: } \mathcal{S}(\theta) = \mathfrak{D}(\mathcal{R}_{\text{sil}}(C, \theta)),\;
+# \mathfrak{L}(p, v) = \frac{1}{|T|} \sum_{t \in T} \mathcal{V}(p; t)\,
+# C^{-T} \nabla_p W^1 \quad \text{(Eq. 9–10)},$$
+#
+# where $T$ is the set of triangles around $v$ (for centroids, the
+# sample's triangle) and $C^{-T}$ takes image vectors to world space.
 
 # %%
 import matplotlib.pyplot as plt
@@ -143,7 +163,9 @@ plt.show()
 #   squared pixels-per-world-unit, so a step size tuned at one resolution is
 #   wrong at another;
 # - **J⁺ δu = Jᵀ(JJᵀ)⁻¹ δu** (`lift="pinv"`, the default): the smallest world
-#   motion whose projection moves by δu. Applied to a *velocity* in pixels
+#   motion whose projection moves by δu,
+#   $J^{+} \delta u = \arg\min_{\delta q} \{\|\delta q\| : J \delta q = \delta u\}
+#   = J^\top (J J^\top)^{-1} \delta u$. Applied to a *velocity* in pixels
 #   (notebook 2: −∇ᵢ/(p aᵢ)), it moves the projections by that many pixels.
 #
 # The cleanest test: lift the same one-pixel translation to the right for

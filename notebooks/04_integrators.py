@@ -25,9 +25,23 @@
 # - `otsil.LargeSteps`: Nicolet et al. 2021 — optimise u = (I + λL) x, whose
 #   gradient M⁻¹ g is a *smoothed* g, with a "uniform" Adam step.
 #
-# Smoothness is measured by the Dirichlet energy of the displacement,
-# `otsil.dirichlet_energy(x − x₀, faces)` = ½ Σ_edges |dᵢ − dⱼ|²: zero for a
-# rigid translation, large for spikes.
+# The paper (§3.3) integrates with the last one. In formulas, with the
+# velocity $v = -g$ and the mesh Laplacian $L$,
+#
+# $$\text{GD: } x \leftarrow x + \eta\, v, \qquad
+# \text{Large Steps: } u = M x,\; M = I + \lambda L,\;
+# x \leftarrow M^{-1}\big(u - \eta\, \mathrm{Adam}(M^{-1} g)\big).$$
+#
+# Smoothness is measured by the Dirichlet energy of the displacement
+# $d = x - x_0$,
+#
+# $$E(d) = \tfrac12 \sum_{(i,j) \in \text{edges}} \|d_i - d_j\|^2$$
+#
+# (`otsil.dirichlet_energy(x − x₀, faces)`): zero for a rigid translation,
+# large for spikes.
+#
+# Equations are numbered as in the paper otsil implements, *Projective Shape
+# Metamorphosis With Optimal Transport* ("the paper" below).
 #
 # Every integrator has the same interface: build it from the start positions
 # and faces, call `step(velocity)`, get the new positions.

@@ -25,6 +25,17 @@
 #    §4.1) on a case where the two silhouettes do not overlap. The image-loss
 #    gradient lives on the rendered boundary and knows nothing about a target
 #    that is farther than a pixel away; transport sees the whole target.
+#
+# Equations are numbered as in the paper otsil implements, *Projective Shape
+# Metamorphosis With Optimal Transport* ("the paper" below).
+#
+# Each iteration $k$ estimates the velocity (Eq. 7) and integrates it, and
+# the run is measured by the intersection over union of the rendered and the
+# target masks:
+#
+# $$v^{(k)} = (\mathfrak{L} \circ \nabla)\, W^p\big(\mathcal{S}(\theta^{(k)}),
+# \mathcal{T}(I)\big), \qquad \theta^{(k+1)} = \mathrm{step}\big(\theta^{(k)},
+# v^{(k)}\big), \qquad \mathrm{IoU} = \frac{|A \cap B|}{|A \cup B|}.$$
 
 # %%
 import tempfile

@@ -1,18 +1,17 @@
 """The teaching notebooks (``notebooks/*.py``, jupytext percent scripts) run and are well formed.
 
-Each notebook runs as a plain script in a subprocess, in a temporary working
-directory, with the Agg backend and ``-W error``: a warning raised anywhere in a
-notebook (otsil, numpy, matplotlib) fails its test, as pytest's own
-``filterwarnings = error`` would inside the suite. The subprocess does not
-inherit pytest's warning filters, hence the explicit flag.
+Each notebook is executed the way a reader runs it: converted by jupytext and
+run cell by cell in a real Jupyter kernel (nbclient, ipykernel), with the
+kernel's own inline matplotlib backend and in a temporary working directory.
+A first injected cell turns warnings into errors, and any output on the
+kernel's stderr fails the test, so warnings that appear only in a kernel
+(progress bars, display hooks) are caught, as ``filterwarnings = error``
+catches them in the suite.
 """
 
 from __future__ import annotations
 
-import os
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -68,18 +67,52 @@ def test_notebook_structure(path: Path):
     )
     code = "\n".join(src for kind, src in parsed if kind == "code")
     assert "import otsil" in code
+    prose = "\n".join(src for kind, src in parsed if kind == "markdown")
+    assert re.search(r"\$\$.+?\$\$", prose, flags=re.S), "equations are written in LaTeX ($$...$$)"
+    words = " ".join(prose.replace("#", " ").split())
+    assert "Projective Shape Metamorphosis With Optimal Transport" in words, (
+        "the notebook cites the paper by title"
+    )
+
+
+#: Run before the notebook's own cells: warnings raise, as in the test suite.
+SETUP = (
+    "import warnings\n"
+    "warnings.simplefilter('error')\n"
+    "# ipykernel's own shutdown handler warns; that is the kernel's business, not the notebook's\n"
+    "warnings.filterwarnings('default', 'For consistency across implementations',"
+    " PendingDeprecationWarning)"
+)
+
+
+def _stderr(nb) -> list[str]:
+    return [
+        out.get("text", "")
+        for cell in nb.cells
+        for out in cell.get("outputs", [])
+        if out.get("output_type") == "stream" and out.get("name") == "stderr"
+    ]
 
 
 @pytest.mark.parametrize("path", SCRIPTS, ids=lambda p: p.stem)
-def test_notebook_runs(path: Path, tmp_path: Path):
-    env = {**os.environ, "MPLBACKEND": "Agg", "POT_BACKEND_DISABLE_PYTORCH": "1"}
-    proc = subprocess.run(
-        [sys.executable, "-W", "error", str(path)],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
+def test_notebook_runs_in_a_kernel(path: Path, tmp_path: Path, monkeypatch):
+    jupytext = pytest.importorskip("jupytext", reason="pip install -e '.[test]' (jupytext)")
+    nbclient = pytest.importorskip("nbclient", reason="pip install -e '.[test]' (nbclient)")
+    nbformat = pytest.importorskip("nbformat")
+    # the kernel inherits the environment: give it Jupyter's own backend, not CI's Agg
+    monkeypatch.delenv("MPLBACKEND", raising=False)
+    monkeypatch.setenv("POT_BACKEND_DISABLE_PYTORCH", "1")
+    nb = jupytext.read(path)
+    nb.cells.insert(0, nbformat.v4.new_code_cell(SETUP))
+    client = nbclient.NotebookClient(
+        nb,
+        kernel_name="python3",
         timeout=600,
+        resources={"metadata": {"path": str(tmp_path)}},
     )
-    assert proc.returncode == 0, f"{path.name} failed:\n{proc.stderr[-4000:]}"
+    try:
+        client.execute()
+    except nbclient.exceptions.CellExecutionError as err:
+        pytest.fail(f"{path.name} failed in the kernel:\n{str(err)[-4000:]}")
+    assert not _stderr(nb), f"{path.name} wrote to stderr:\n" + "\n".join(_stderr(nb))[-4000:]
     assert not any(tmp_path.iterdir()), "a notebook wrote files into its working directory"
