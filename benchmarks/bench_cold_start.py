@@ -84,9 +84,13 @@ def _measure(tree: Path) -> dict[str, tuple[float, float]]:
     return {
         "import otsil (process)": imp[:2],
         "otsil --help (process)": helped[:2],
-        "import otsil (in process)": tuple(t["import"]),
+        "import numpy + otsil (in process)": tuple(t["import"]),
         "first transport": tuple(t["first"][:2]),
         "second transport": tuple(t["second"][:2]),
+        # what a script pays before its first result: the import and the first call together
+        "import + first transport": tuple(
+            a + b for a, b in zip(t["import"], t["first"][:2], strict=True)
+        ),
         "solver": t["first"][2],
         "n": t["n"],
     }
@@ -137,8 +141,9 @@ def main() -> None:
         f"*eager* the package at `{args.baseline}`, which imported every submodule (POT, "
         "numba, trimesh, scipy) on `import otsil`. The transport is W2 between two "
         f"{rounds[lazy][0]['n']:,}-pixel discs, solver `{rounds[lazy][0]['solver']}`; "
-        "*first transport* is the first call of a process (loading POT and the cached "
-        "compiled loops), *second* the same call again. Targets: `import otsil` and "
+        "*first transport* is the first call of a process (loading POT, scipy and the "
+        "cached compiled loops, which the lazy package has not imported yet), *second* the "
+        "same call again. Targets: `import otsil` and "
         "`--help` ≤ 0.5 s.",
         "",
         f"| | {lazy} | {eager} | eager / lazy (CPU) |",

@@ -83,7 +83,8 @@ def test_functions_named_like_their_modules_stay_functions():
     code = (
         "import otsil\n"
         "from otsil.morph import MorphResult\n"
-        "import otsil.transport\n"
+        "import importlib\n"
+        "importlib.import_module(otsil._EXPORTS['transport'])  # the module that defines it\n"
         "print(callable(otsil.morph) and not isinstance(otsil.morph, type(otsil)),"
         " otsil.transport.__name__, otsil.data.__name__)"
     )
