@@ -40,11 +40,14 @@ _EXPORTS: dict[str, str] = {
     "coarsen_mask": "otsil.distribution",
     "coarsen_points": "otsil.distribution",
     "mask_to_points": "otsil.distribution",
+    # the velocity-estimator protocol every strategy implements
+    "VelocityEstimator": "otsil.estimator",
     # integrators
     "INTEGRATORS": "otsil.integrators",
     "Adam": "otsil.integrators",
     "GradientDescent": "otsil.integrators",
     "Integrator": "otsil.integrators",
+    "IntegratorSpec": "otsil.integrators",
     "LargeSteps": "otsil.integrators",
     "large_steps_matrix": "otsil.integrators",
     "make_integrator": "otsil.integrators",
@@ -72,6 +75,8 @@ _EXPORTS: dict[str, str] = {
     "iou": "otsil.metrics",
     "IterationRecord": "otsil.morph",
     "MorphResult": "otsil.morph",
+    "Refiner": "otsil.morph",
+    "StopRule": "otsil.morph",
     "morph": "otsil.morph",
     # rasterization
     "Fragments": "otsil.raster",
