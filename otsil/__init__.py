@@ -114,11 +114,6 @@ _EXPORTS: dict[str, str] = {
 #: The public names that are submodules themselves.
 _SUBMODULES = frozenset({"data", "shapes"})
 
-#: Modules whose import registers strategies in ``STRATEGIES`` (defining a
-#: :class:`Strategy` subclass registers it): loaded with the registry so that
-#: it lists every strategy, the rasterization baseline included.
-_STRATEGY_MODULES = ("otsil.strategies", "otsil.diffrast")
-
 __all__ = sorted(_EXPORTS)
 
 
@@ -130,9 +125,6 @@ def __getattr__(name: str) -> Any:
         if name.startswith("__") or importlib.util.find_spec(f"otsil.{name}") is None:
             raise AttributeError(f"module 'otsil' has no attribute {name!r}")
         module_name = f"otsil.{name}"
-    if module_name in _STRATEGY_MODULES:
-        for m in _STRATEGY_MODULES:
-            importlib.import_module(m)
     module = importlib.import_module(module_name)
     value = getattr(module, name) if name in _EXPORTS and name not in _SUBMODULES else module
     globals()[name] = value  # later look-ups bypass __getattr__
