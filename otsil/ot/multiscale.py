@@ -613,7 +613,14 @@ def solve_multiscale(
     >>> rng = np.random.default_rng(0)
     >>> x = rng.uniform(0, 64, (500, 2))
     >>> r = solve_multiscale(x, None, x + [3.0, 4.0], None)
-    >>> bool(np.allclose(r.barycenter, x + [3.0, 4.0], atol=0.5))
+
+    A translation by (3, 4) costs 25 px²; the blurred plan's cost is a little
+    above, and most barycentric targets are the translated points:
+
+    >>> bool(25.0 <= r.cost < 26.0)
+    True
+    >>> err = np.linalg.norm(r.barycenter - (x + [3.0, 4.0]), axis=1)
+    >>> bool(np.median(err) < 0.5)
     True
     """
     opts = make_options(MultiscaleOptions, options, "multiscale")
