@@ -143,7 +143,8 @@ def test_every_solver_has_a_frozen_options_dataclass():
 
 
 def test_a_missing_numba_is_an_import_error_saying_what_to_install():
-    code = "import sys; sys.modules['numba'] = None; import otsil"
+    # ``import otsil`` is lazy; the transport sub-package is what needs numba
+    code = "import sys; sys.modules['numba'] = None; import otsil; otsil.transport"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode != 0
     assert "needs numba" in proc.stderr and "pip install" in proc.stderr
