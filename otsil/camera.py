@@ -33,13 +33,24 @@ DEFAULT_FOV = 40.0
 
 
 def _resolution(resolution: int | tuple[int, int]) -> tuple[int, int]:
-    if np.isscalar(resolution):
-        w = h = resolution
-    else:
-        w, h = resolution
-    if int(w) != w or int(h) != h or w < 1 or h < 1:
+    try:
+        w, h = (resolution, resolution) if np.isscalar(resolution) else resolution
+        ok = int(w) == w and int(h) == h and w >= 1 and h >= 1
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok or isinstance(w, bool | str) or isinstance(h, bool | str):
         raise ValueError(f"resolution must be a positive int or (W, H), got {resolution!r}")
     return int(w), int(h)
+
+
+def _point(value, name: str) -> np.ndarray:
+    try:
+        p = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        p = np.empty(0)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"{name} must be 3 finite numbers (x, y, z), got {value!r}")
+    return p
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,12 +93,19 @@ class Camera:
     near: float = 1e-6
 
     def __post_init__(self) -> None:
-        r = np.asarray(self.rotation, dtype=np.float64).reshape(3, 3)
+        try:
+            r = np.asarray(self.rotation, dtype=np.float64).reshape(3, 3)
+        except (TypeError, ValueError):
+            r = np.full((3, 3), np.nan)
         if not np.allclose(r @ r.T, np.eye(3), atol=1e-9) or np.linalg.det(r) < 0:
-            raise ValueError("rotation must be a proper orthonormal 3x3 matrix")
-        eye = np.asarray(self.eye, dtype=np.float64).reshape(3)
-        if not np.all(np.isfinite(eye)):
-            raise ValueError(f"camera position must be finite, got {eye}")
+            raise ValueError(
+                "rotation must be a proper orthonormal 3x3 matrix (rows: the camera's right, "
+                "down and forward axes); build cameras with Camera.look_at"
+            )
+        eye = _point(self.eye, "camera position (eye)")
+        focal = self.focal
+        if isinstance(focal, bool) or not isinstance(focal, int | float | np.number):
+            raise ValueError(f"focal must be a positive number, got {focal!r}")
         if not (np.isfinite(self.focal) and self.focal > 0):
             raise ValueError(f"focal must be a positive number, got {self.focal}")
         w, h = _resolution(self.resolution)
@@ -122,20 +140,23 @@ class Camera:
             Orthographic only: world height covered by the image; defaults to
             the height a perspective camera with ``fov`` covers at ``target``.
         """
-        eye = np.asarray(eye, dtype=np.float64)
-        target = np.asarray(target, dtype=np.float64)
+        eye, target, up = _point(eye, "eye"), _point(target, "target"), _point(up, "up")
         forward = target - eye
         dist = np.linalg.norm(forward)
         if dist == 0:
             raise ValueError("eye and target coincide; the camera has no viewing direction")
         forward /= dist
-        right = np.cross(forward, np.asarray(up, dtype=np.float64))
+        right = np.cross(forward, up)
         if np.linalg.norm(right) < 1e-12:
             raise ValueError("up is parallel to the viewing direction; pick another up vector")
         right /= np.linalg.norm(right)
         down = np.cross(forward, right)
         w, h = _resolution(resolution)
-        if not 0 < fov < 180:
+        if (
+            isinstance(fov, bool)
+            or not isinstance(fov, int | float | np.number)
+            or not 0 < fov < 180
+        ):
             raise ValueError(f"fov must be in (0, 180) degrees, got {fov}")
         half = np.tan(np.radians(fov) / 2)
         if orthographic:

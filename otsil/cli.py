@@ -9,13 +9,23 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
+import signal
 import sys
+import threading
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
+
+from otsil.errors import OutputExistsError
 
 __all__ = ["main"]
 
 USER_ERRORS = (ValueError, TypeError, OSError)
+#: Built-in cameras of Camera.default, for --view.
+VIEWS = ("front", "back", "left", "right", "top", "bottom")
+#: Evaluation resolution of ``otsil morph`` when the target is a mesh (the paper's).
+MORPH_RES = 1024
 #: Large Steps step size of ``otsil animate``: an edit moves a part a little, and the library
 #: default (0.3, for metamorphoses) makes the pixel strategies overshoot (docs/results.md,
 #: animation, for W1; W2 at 256² likewise: best IoU 0.971 at 0.01, never above the start at 0.3).
@@ -37,6 +47,84 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _int_in(low: int, high: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected {low} to {high}, got {value}")
+        return value
+
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"expected an IoU in (0, 1], got {text!r}")
+    return value
+
+
+def _check_size(side: int, option: str, bytes_per_pixel: int | None = None, extra: float = 0):
+    """Refuse an image side outside otsil's limits or beyond the memory available."""
+    from otsil.limits import (
+        BASE_BYTES,
+        MAX_SIDE,
+        MIN_SIDE,
+        MORPH_BYTES_PER_PIXEL,
+        check_memory,
+        check_side,
+    )
+
+    fix = f"give {option} between {MIN_SIDE} and {MAX_SIDE}"
+    check_side(side, side, f"{option} {side}", fix)
+    per_pixel = MORPH_BYTES_PER_PIXEL if bytes_per_pixel is None else bytes_per_pixel
+    check_memory(
+        BASE_BYTES + per_pixel * side * side + extra, f"{option} {side}", f"lower {option}"
+    )
+
+
+def _file_inputs(pairs) -> list[tuple[str, Path]]:
+    """The (role, path) pairs of inputs that are files (registry names are not)."""
+    from otsil.data import names
+
+    return [
+        (role, Path(spec))
+        for role, spec in pairs
+        if spec is not None and not (isinstance(spec, str) and spec in names())
+        and Path(spec).is_file()
+    ]  # fmt: skip
+
+
+def _options_of(obj) -> dict:
+    """The options of a strategy (dataclass fields) or an integrator class (keyword defaults)."""
+    import dataclasses
+    import inspect
+
+    if dataclasses.is_dataclass(obj):
+        return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+    try:
+        params = inspect.signature(obj).parameters.values()
+    except (TypeError, ValueError):
+        return {}
+    return {p.name: p.default for p in params if p.default is not inspect.Parameter.empty}
+
+
 def _load_source(spec: str, normalize: bool):
     from otsil.data import resolve_mesh
     from otsil.mesh import normalize as normalize_mesh
@@ -50,66 +138,150 @@ def cmd_render(args: argparse.Namespace) -> int:
     from otsil.io import write_mask
     from otsil.raster import rasterize_mask
 
+    _check_size(args.res, "--res")
+    if Path(args.out).suffix.lower() != ".png":
+        raise ValueError(f"--out {args.out}: masks are written as PNG; give a name ending in .png")
     mesh = _load_source(args.mesh, not args.no_normalize)
     camera = Camera.default(args.res, view=args.view)
     mask = rasterize_mask(mesh, camera)
+    if not mask.any():
+        raise ValueError(
+            f"the render of {args.mesh} from the {args.view} is empty (no foreground pixels): "
+            "the mesh lies outside the camera's view; drop --no-normalize or pick another --view"
+        )
     write_mask(args.out, mask, overwrite=args.force)
     print(f"wrote {args.out} ({args.res}x{args.res}, {int(mask.sum())} foreground pixels)")
     return 0
 
 
 def cmd_morph(args: argparse.Namespace) -> int:
-    from otsil.morph import morph
-    from otsil.report import snapshot_name, write_outputs
+    from otsil.camera import Camera
+    from otsil.data import resolve_mesh
+    from otsil.integrators import INTEGRATORS
+    from otsil.io import read_mask, save_mesh
+    from otsil.metrics import check_target_mask
+    from otsil.morph import IMAGE_SUFFIXES, morph
+    from otsil.report import (
+        BestMesh,
+        RunRecord,
+        describe_input,
+        prepare_out_folder,
+        snapshot_name,
+        stop_reason,
+        write_outputs,
+    )
+    from otsil.strategies import make_strategy
 
     if (args.target is None) == (args.views is None):
         raise ValueError("give either a TARGET or --views FILE (not both)")
+    if args.views and args.view is not None:
+        raise ValueError(
+            "--view picks the camera of a TARGET; the cameras of --views are in its file "
+            "(each view's 'eye'); drop --view"
+        )
+    view = args.view or "front"
+    res = MORPH_RES if args.res is None else args.res
+    strategy = make_strategy(args.strategy)  # a bad name is refused before anything is written
+    source = resolve_mesh(args.source)
+    roles = [("SOURCE", args.source), ("TARGET", args.target), ("--views", args.views)]
     if args.views:
         from otsil.multiview import load_views
 
-        target, name = load_views(args.views), Path(args.views).stem
+        target, name, camera = load_views(args.views), Path(args.views).stem, None
+        roles += _views_masks(args.views)
+        ignored = "each view's mask sets its resolution"
+    elif Path(args.target).suffix.lower() in IMAGE_SUFFIXES:
+        target = check_target_mask(read_mask(args.target), f"TARGET {args.target}")
+        h, w = target.shape
+        name, camera = Path(args.target).stem, Camera.default((w, h), view=view)
+        ignored = f"the target mask {args.target} sets the resolution ({w}x{h})"
     else:
-        target, name = args.target, Path(args.target).stem
+        _check_size(res, "--res")
+        target, name = resolve_mesh(args.target), Path(args.target).stem
+        camera, ignored = Camera.default(res, view=view), None
+    if ignored and args.res is not None:
+        warnings.warn(f"--res {args.res} is ignored: {ignored}", UserWarning, stacklevel=1)
+
     out = Path(args.out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.force:
-        raise ValueError(f"output folder {out} exists and is not empty; pass --force or pick --out")
+    prepare_out_folder(out, args.force, _file_inputs(roles))
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
+    settings = {
+        "strategy": {"name": args.strategy, "options": _options_of(strategy)},
+        "integrator": {
+            "name": args.integrator,
+            "options": _options_of(INTEGRATORS[args.integrator]),
+        },
+        "resolution": list(camera.resolution) if camera is not None else None,
+        "view": None if args.views else view,
+        "combine": args.combine,
+        "iterations": args.iters,
+        "target_iou": args.target_iou,
+        "save_every": args.save_every,
+        "normalize": not args.no_normalize,
+    }
+    inputs = [describe_input(role, spec) for role, spec in roles if spec is not None]
+    record = RunRecord(out, ["otsil", *args.argv], inputs, settings)
 
-    def save_snapshot(record, mesh):  # written as we go, so an interruption keeps them
-        from otsil.io import save_mesh
+    def save_snapshot(rec, mesh):  # written as we go, so an interruption keeps them
+        if rec.iteration % args.save_every == 0:
+            path = out / snapshot_name(rec.iteration)
+            save_mesh(mesh, path, overwrite=True)
+            record.wrote(path)
 
-        if record.iteration % args.save_every == 0:
-            save_mesh(mesh, out / snapshot_name(record.iteration), overwrite=True)
-
-    result = morph(
-        args.source,
-        target,
-        strategy=args.strategy,
-        integrator=args.integrator,
-        iterations=args.iters,
-        resolution=args.res,
-        normalize=not args.no_normalize,
-        target_iou=args.target_iou,
-        save=args.save_every,
-        callback=save_snapshot,
-        progress=not args.quiet,
-        combine=args.combine,
-    )
-    write_outputs(result, out, label=f"{Path(args.source).stem} -> {name}")
+    best = BestMesh(then=save_snapshot)
+    try:
+        result = morph(
+            source,
+            target,
+            camera,
+            strategy=strategy,
+            integrator=args.integrator,
+            iterations=args.iters,
+            resolution=res,
+            normalize=not args.no_normalize,
+            target_iou=args.target_iou,
+            save=args.save_every,
+            callback=best,
+            progress=not args.quiet,
+            combine=args.combine,
+        )
+    except USER_ERRORS:
+        if not record.doc["files"]:  # refused before the first step: leave no trace
+            (out / "run.json").unlink(missing_ok=True)
+            if created:
+                out.rmdir()
+        raise
+    label = f"{Path(args.source).stem} -> {name}"
+    res_text = "x".join(map(str, result.camera.resolution))
+    subtitle = f"{args.strategy} strategy, {args.integrator}, {res_text}"
+    write_outputs(result, out, label=label, subtitle=subtitle, best=best, record=record)
     first, last = result.history[0], result.history[-1]
+    best_it = best.of(result)[0]
     print(
-        f"IoU {first.iou:.4f} -> {last.iou:.4f} after {last.iteration} iterations "
-        f"({result.stopped}); outputs in {out}"
+        f"IoU {first.iou:.4f} -> {last.iou:.4f} after {last.iteration} iterations (best "
+        f"{max(result.iou):.4f} at iteration {best_it}); outputs in {out}"
     )
+    print(f"stopped: {stop_reason(result, terminated=bool(args.terminated))}")
     return _exit_status(result)
+
+
+def _views_masks(views_file) -> list[tuple[str, Path]]:
+    """The mask files a views file names, as (role, path) inputs (the file is valid JSON)."""
+    import json
+
+    entries = json.loads(Path(views_file).read_text())["views"]
+    return [
+        (f"--views mask {k}", Path(views_file).parent / e["mask"]) for k, e in enumerate(entries)
+    ]
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     from otsil.experiments import run_experiment
+    from otsil.report import prepare_out_folder
 
     out = Path(args.out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.force:
-        raise ValueError(f"output folder {out} exists and is not empty; pass --force or pick --out")
+    prepare_out_folder(out, args.force, writes=lambda name: False)  # experiments keep no record
     run_experiment(args.name, out, quick=args.quick)
     print(f"{args.name}: outputs in {out}")
     return 0
@@ -165,8 +337,12 @@ def cmd_edit_mask(args: argparse.Namespace) -> int:
 
     if Path(args.out).resolve() == Path(args.input).resolve():
         raise ValueError("--out is the input image; write the edit to a new file")
+    if Path(args.out).is_dir():
+        raise ValueError(f"--out {args.out} is a folder; give the name of a .png file")
+    if Path(args.out).suffix.lower() != ".png":
+        raise ValueError(f"--out {args.out}: masks are written as PNG; give a name ending in .png")
     if Path(args.out).exists() and not args.force:
-        raise ValueError(f"{args.out} already exists; pass --force to replace it")
+        raise ValueError(f"{args.out}: file exists; pass --force to replace it")
     mask = read_mask(args.input)
     if args.box is not None and args.rotate is None:
         raise ValueError("--box selects the part that --rotate turns; give --rotate too")
@@ -203,35 +379,75 @@ def cmd_animate(args: argparse.Namespace) -> int:
     from otsil.camera import Camera
     from otsil.integrators import INTEGRATORS
     from otsil.io import atomic_path, read_mask, save_mesh
-    from otsil.metrics import check_mask
+    from otsil.limits import FRAME_BYTES_PER_PIXEL, MORPH_BYTES_PER_PIXEL
+    from otsil.metrics import check_target_mask
     from otsil.morph import morph
-    from otsil.report import write_history
+    from otsil.report import (
+        BestMesh,
+        RunRecord,
+        describe_input,
+        prepare_out_folder,
+        stop_reason,
+        write_history,
+    )
     from otsil.strategies import Pixels, make_strategy
 
-    target = check_mask(read_mask(args.edited), "edited mask")
+    target = check_target_mask(read_mask(args.edited), f"EDITED {args.edited}")
+    h, w = target.shape
+    n_frames = args.iters // args.save_every + 2
+    # the frames are kept for the GIF: 3 bytes a pixel each, besides one frame's render
+    _check_size(
+        args.frame_res, "--frame-res", FRAME_BYTES_PER_PIXEL, 3 * args.frame_res**2 * n_frames
+    )
+    if args.pixel_res is not None:
+        _check_size(args.pixel_res, "--pixel-res")
+    _check_size(max(w, h), f"EDITED {args.edited}: side", MORPH_BYTES_PER_PIXEL)
     out = Path(args.out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not args.force:
-        raise ValueError(f"output folder {out} exists and is not empty; pass --force or pick --out")
+    frame = re.compile(r"frames/frame_\d{4,}\.png")
+    names = ("final.obj", "best.obj", "history.csv", "history.json", "animation.gif", "run.json")
+
+    def writes(name: str) -> bool:
+        return name in names or frame.fullmatch(name) is not None
+
+    roles = [("MESH", args.mesh), ("EDITED", args.edited)]
+    prepare_out_folder(out, args.force, _file_inputs(roles), writes=writes)
     source = _load_source(args.mesh, not args.no_normalize)
     # refuse a bad name before anything is written; --pixel-res goes to every pixel strategy
     pixels = isinstance(make_strategy(args.strategy), Pixels)
-    if args.integrator not in INTEGRATORS:
-        raise ValueError(
-            f"unknown integrator {args.integrator!r}; choose one of {', '.join(INTEGRATORS)}"
-        )
+    strategy_options = {"resolution": args.pixel_res} if pixels else None
+    strategy = make_strategy(args.strategy, **(strategy_options or {}))  # for the record
     (out / "frames").mkdir(parents=True, exist_ok=True)
-    h, w = target.shape
     camera = Camera.default((w, h), view=args.view)
+    lr = args.lr if args.lr is not None or args.integrator != "largesteps" else ANIMATE_LR
+    settings = {
+        "strategy": {"name": args.strategy, "options": _options_of(strategy)},
+        "integrator": {
+            "name": args.integrator,
+            "options": {**_options_of(INTEGRATORS[args.integrator]), **({"lr": lr} if lr else {})},
+        },
+        "resolution": [w, h],
+        "pixel_res": args.pixel_res,
+        "view": args.view,
+        "iterations": args.iters,
+        "save_every": args.save_every,
+        "frame_res": args.frame_res,
+        "fps": args.fps,
+        "normalize": not args.no_normalize,
+    }
+    inputs = [describe_input(role, spec) for role, spec in roles]
+    record = RunRecord(out, ["otsil", *args.argv], inputs, settings)
     frames: list = []
 
     def write_frame(iteration: int, mesh) -> None:  # as we go: an interruption keeps them
         if iteration % args.save_every == 0:
             frames.append(_animation_frame(mesh, camera, target, args.frame_res))
-            with atomic_path(out / "frames" / f"frame_{iteration:04d}.png", True) as tmp:
+            path = out / "frames" / f"frame_{iteration:04d}.png"
+            with atomic_path(path, True) as tmp:
                 iio.imwrite(tmp, frames[-1])
+            record.wrote(path)
 
     write_frame(0, source)
-    lr = args.lr if args.lr is not None or args.integrator != "largesteps" else ANIMATE_LR
+    best = BestMesh(then=lambda rec, mesh: write_frame(rec.iteration, mesh))
     result = morph(
         source,
         target,
@@ -242,50 +458,76 @@ def cmd_animate(args: argparse.Namespace) -> int:
         normalize=False,
         save=args.save_every,
         integrator_options=None if lr is None else {"lr": lr},
-        strategy_options={"resolution": args.pixel_res} if pixels else None,
-        callback=lambda record, mesh: write_frame(record.iteration, mesh),
+        strategy_options=strategy_options,
+        callback=best,
         progress=not args.quiet,
     )
     save_mesh(result.mesh, out / "final.obj", overwrite=True)
-    write_history(result, out)
+    record.wrote(out / "final.obj")
+    best_it, best_mesh = best.of(result)
+    save_mesh(best_mesh, out / "best.obj", overwrite=True)
+    record.wrote(out / "best.obj")
+    for path in write_history(result, out):
+        record.wrote(path)
     with atomic_path(out / "animation.gif", overwrite=True) as tmp:
         iio.imwrite(tmp, frames, extension=".gif", duration=1000 / args.fps, loop=0)
+    record.wrote(out / "animation.gif")
     first, last = result.history[0], result.history[-1]
+    record.finish(
+        status=result.stopped, message=result.message, iterations=last.iteration,
+        first_iou=first.iou, final_iou=last.iou, best_iou=float(max(result.iou)),
+        best_iteration=best_it,
+    )  # fmt: skip
     print(
         f"IoU to the edit {first.iou:.4f} -> {last.iou:.4f} after {last.iteration} iterations "
-        f"({result.stopped}); {len(frames)} frames and animation.gif in {out}"
+        f"(best {max(result.iou):.4f} at iteration {best_it}); {len(frames)} frames and "
+        f"animation.gif in {out}"
     )
+    print(f"stopped: {stop_reason(result, terminated=bool(args.terminated))}")
     return _exit_status(result)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from otsil.demo import run_demo
 
-    return run_demo(Path(args.out), force=args.force, quiet=args.quiet)
+    return run_demo(
+        Path(args.out), force=args.force, quiet=args.quiet, command=["otsil", *args.argv]
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from otsil import __version__
+    from otsil.edit import WARP_METHODS
+    from otsil.integrators import INTEGRATORS
+    from otsil.limits import MAX_SIDE, MIN_SIDE
+    from otsil.multiview import COMBINE_RULES
+
+    common = dict(formatter_class=argparse.ArgumentDefaultsHelpFormatter, allow_abbrev=False)
+    size = _positive_int  # limits and memory are checked by each command, saying what it needs
+    sizes = f"{MIN_SIDE} to {MAX_SIDE}"
     parser = _Parser(
         prog="otsil",
         description="Deform a mesh until its silhouette matches a target, by optimal transport.",
+        **common,
     )
+    parser.add_argument("--version", action="version", version=f"otsil {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    p = sub.add_parser("render", help="render a mesh's binary silhouette to an image")
+    p = sub.add_parser("render", help="render a mesh's binary silhouette to an image", **common)
     p.add_argument("mesh", help="mesh file (obj, ply, off, stl, glb) or a registry name")
-    p.add_argument("--res", type=_positive_int, default=512, help="image size in pixels")
+    p.add_argument("--res", type=size, default=512, help=f"image size in pixels, {sizes}")
     p.add_argument(
         "--view",
         default="front",
-        choices=["front", "back", "left", "right", "top", "bottom"],
-        help="default camera direction (front looks along -z)",
+        choices=VIEWS,
+        help="built-in camera direction (front looks along -z)",
     )
     p.add_argument("--out", required=True, help="output image (PNG)")
     p.add_argument("--no-normalize", action="store_true", help="render the mesh as stored")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(run=cmd_render)
 
-    p = sub.add_parser("morph", help="deform SOURCE until its silhouette matches TARGET")
+    p = sub.add_parser("morph", help="deform SOURCE until its silhouette matches TARGET", **common)
     p.add_argument("source", help="source mesh: a file or a registry name (otsil.data.names())")
     p.add_argument(
         "target", nargs="?", help="target: a mesh file, a registry name, or a mask image"
@@ -293,36 +535,57 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--views", help="JSON file of several views (cameras and mask images), instead of TARGET"
     )
-    p.add_argument("--combine", default="rim", help="how views combine: rim, facing or mean")
+    p.add_argument(
+        "--view",
+        default=None,
+        choices=VIEWS,
+        help="built-in camera of TARGET, as in otsil render --view (default: front)",
+    )
+    p.add_argument(
+        "--combine", default="rim", choices=COMBINE_RULES, help="how several views combine"
+    )
     p.add_argument(
         "--strategy",
         default="centroids",
-        help="centroids (default), vertices, pixels (W2, otsil's), pixels-w1 (W1, the paper's) "
+        help="centroids, vertices, pixels (W2, otsil's), pixels-w1 (W1, the paper's) "
         "or diffrast (the rasterizer baseline)",
     )
-    p.add_argument("--integrator", default="largesteps", help="largesteps, adam or gd")
+    p.add_argument(
+        "--integrator", default="largesteps", choices=sorted(INTEGRATORS), help="integrator"
+    )
     p.add_argument("--iters", type=_positive_int, default=100, help="maximum iterations")
     p.add_argument(
-        "--res", type=_positive_int, default=1024, help="evaluation resolution (mesh targets)"
+        "--res",
+        type=size,
+        default=None,
+        help=f"evaluation resolution for a mesh TARGET, {sizes} (default: {MORPH_RES}; a "
+        "mask TARGET sets its own)",
     )
-    p.add_argument("--target-iou", type=float, default=None, help="stop at this IoU")
+    p.add_argument("--target-iou", type=_fraction, default=None, help="stop at this IoU")
     p.add_argument("--save-every", type=_positive_int, default=10, help="save a mesh every k")
-    p.add_argument("--out", default="otsil-out", help="output folder (default: otsil-out)")
+    p.add_argument("--out", default="otsil-out", help="output folder")
     p.add_argument("--no-normalize", action="store_true", help="keep meshes as stored")
-    p.add_argument("--force", action="store_true", help="write into an existing output folder")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="reuse an existing output folder: the previous run's files (listed in its "
+        "run.json) are removed first",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=cmd_morph)
 
     from otsil.experiments import EXPERIMENTS
 
-    p = sub.add_parser("experiment", help="reproduce an experiment: figures and tables")
+    p = sub.add_parser("experiment", help="reproduce an experiment: figures and tables", **common)
     p.add_argument("name", choices=sorted(EXPERIMENTS), help="which experiment")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--quick", action="store_true", help="a reduced version (about a minute)")
     p.add_argument("--force", action="store_true", help="write into an existing output folder")
     p.set_defaults(run=cmd_experiment)
 
-    p = sub.add_parser("edit-mask", help="edit a silhouette image: rotate a region or warp points")
+    p = sub.add_parser(
+        "edit-mask", help="edit a silhouette image: rotate a region or warp points", **common
+    )
     p.add_argument("input", help="the silhouette to edit (PNG, e.g. from otsil render)")
     p.add_argument("--out", required=True, help="the edited silhouette (PNG)")
     how = p.add_mutually_exclusive_group(required=True)
@@ -346,15 +609,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="X0,Y0,X1,Y1",
         help="with --rotate: turn only the part inside this box (a limb), keep the rest",
     )
-    p.add_argument(
-        "--method",
-        default="mls-rigid",
-        help="warp method: mls-rigid, mls-similarity, mls-affine or piecewise-affine",
-    )
+    p.add_argument("--method", default="mls-rigid", choices=WARP_METHODS, help="warp method")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(run=cmd_edit_mask)
 
-    p = sub.add_parser("animate", help="morph MESH to an edited silhouette: frames and a GIF")
+    p = sub.add_parser(
+        "animate", help="morph MESH to an edited silhouette: frames and a GIF", **common
+    )
     p.add_argument("mesh", help="the mesh whose silhouette was edited (file or registry name)")
     p.add_argument("edited", help="the edited silhouette (PNG; its size sets the resolution)")
     p.add_argument("--out", required=True, help="output folder")
@@ -362,60 +623,99 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--strategy",
         default="pixels-w1",
-        help="pixels-w1 (default: the paper's W1, which moves only the mass that has to move: "
+        help="pixels-w1 (the paper's W1, which moves only the mass that has to move: "
         "4x less drift outside an arm edit than W2), pixels (W2), vertices, centroids",
     )
-    p.add_argument("--integrator", default="largesteps", help="largesteps, adam or gd")
+    p.add_argument(
+        "--integrator", default="largesteps", choices=sorted(INTEGRATORS), help="integrator"
+    )
     p.add_argument(
         "--lr",
-        type=float,
+        type=_positive_float,
         default=None,
-        help=f"step size (default {ANIMATE_LR} for largesteps, the integrator's own otherwise)",
+        help=f"step size (default: {ANIMATE_LR} for largesteps, the integrator's own otherwise)",
     )
     p.add_argument(
         "--view",
         default="front",
-        choices=["front", "back", "left", "right", "top", "bottom"],
+        choices=VIEWS,
         help="the camera the silhouette was rendered with (otsil render --view)",
     )
     p.add_argument(
         "--pixel-res",
-        type=_positive_int,
+        type=size,
         default=None,
-        help="pixel strategies: render the mesh at this size (default: the edited image's; "
-        "coarser renders pool the target, which makes small edits drift)",
+        help=f"pixel strategies: render the mesh at this size, {sizes} (default: the edited "
+        "image's; coarser renders pool the target, which makes small edits drift)",
     )
     p.add_argument("--save-every", type=_positive_int, default=2, help="a frame every k iterations")
-    p.add_argument("--fps", type=_positive_int, default=12, help="GIF frames per second")
-    p.add_argument("--frame-res", type=_positive_int, default=256, help="frame size in pixels")
+    p.add_argument("--fps", type=_int_in(1, 50), default=12, help="GIF frames per second")
+    p.add_argument("--frame-res", type=size, default=256, help=f"frame size in pixels, {sizes}")
     p.add_argument("--no-normalize", action="store_true", help="use the mesh as stored")
     p.add_argument("--force", action="store_true", help="write into an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=cmd_animate)
 
-    p = sub.add_parser("demo", help="run the main job on built-in shapes, offline")
-    p.add_argument("--out", default="otsil-demo", help="output folder (default: otsil-demo)")
-    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p = sub.add_parser("demo", help="run the main job on built-in shapes, offline", **common)
+    p.add_argument("--out", default="otsil-demo", help="output folder")
+    p.add_argument(
+        "--force", action="store_true", help="replace the previous demo in the output folder"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=cmd_demo)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status."""
+    """Run the command line; returns the exit status.
+
+    User mistakes end in one line on stderr and status 2; warnings are one
+    line each. Ctrl-C (SIGINT) and, in the main thread, SIGTERM stop a run
+    with its finished work saved: status 130 and 143.
+    """
     # an application may choose for itself: POT need not import torch (seconds) for numpy work
     os.environ.setdefault("POT_BACKEND_DISABLE_PYTORCH", "1")
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv, args.terminated = argv, []
     run: Callable[[argparse.Namespace], int] = args.run
+
+    def on_sigterm(signum, frame):  # like Ctrl-C: the loop stops and the outputs are written
+        args.terminated.append(signum)
+        raise KeyboardInterrupt
+
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, on_sigterm) if in_main else None
     try:
-        return run(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            for category in (UserWarning, RuntimeWarning):
+                warnings.simplefilter("default", category)
+            code = run(args)
+    except OutputExistsError as exc:
+        print(f"otsil: error: {exc.path}: file exists; pass --force to replace it", file=sys.stderr)
+        return 2
     except USER_ERRORS as exc:
         print(f"otsil: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except MemoryError as exc:
+        print(
+            f"otsil: error: out of memory ({_one_line(exc)}); lower --res or --frame-res",
+            file=sys.stderr,
+        )
+        return 2
     except KeyboardInterrupt:
-        print("otsil: interrupted", file=sys.stderr)
-        return 130
+        print("otsil: " + ("terminated" if args.terminated else "interrupted"), file=sys.stderr)
+        code = 130
+    finally:
+        if in_main and previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    return 143 if code == 130 and args.terminated else code
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"otsil: warning: {' '.join(str(message).split())}", file=sys.stderr)
 
 
 def _exit_status(result) -> int:

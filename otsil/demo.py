@@ -20,22 +20,45 @@ DEMO = dict(
 )
 
 
-def run_demo(out: Path, force: bool = False, quiet: bool = False, **overrides) -> int:
-    """Run the demo morph and write its outputs into ``out``; returns an exit status."""
+def run_demo(
+    out: Path, force: bool = False, quiet: bool = False, command=("otsil", "demo"), **overrides
+) -> int:
+    """Run the demo morph and write its outputs into ``out``; returns an exit status.
+
+    ``out`` is checked and, with ``force``, cleared of the previous run's files
+    as ``otsil morph`` does (:func:`otsil.report.prepare_out_folder`); the run
+    is recorded in ``run.json``.
+    """
     from otsil.morph import morph
-    from otsil.report import write_outputs
+    from otsil.report import (
+        BestMesh,
+        RunRecord,
+        describe_input,
+        prepare_out_folder,
+        stop_reason,
+        write_outputs,
+    )
 
     out = Path(out)
-    if out.exists() and any(out.iterdir()) and not force:
-        raise ValueError(f"output folder {out} exists and is not empty; pass --force or pick --out")
+    prepare_out_folder(out, force)
+    out.mkdir(parents=True, exist_ok=True)
     settings = {**DEMO, **overrides}
+    inputs = [
+        describe_input("SOURCE", settings["source"]),
+        describe_input("TARGET", settings["target"]),
+    ]
+    record = RunRecord(out, list(command), inputs, settings)
+    best = BestMesh()
     t0 = time.perf_counter()
-    result = morph(progress=not quiet, **settings)
-    paths = write_outputs(result, out, label=f"{settings['source']} -> {settings['target']}")
+    result = morph(progress=not quiet, callback=best, **settings)
+    label = f"{settings['source']} -> {settings['target']}"
+    res = settings["resolution"]
+    subtitle = f"{settings['strategy']} strategy, {settings['integrator']}, {res}x{res}"
+    paths = write_outputs(result, out, label=label, subtitle=subtitle, best=best, record=record)
     print(
-        f"{settings['source']} -> {settings['target']}: IoU {result.history[0].iou:.3f} -> "
-        f"{result.history[-1].iou:.3f} in {result.history[-1].iteration} iterations "
-        f"({time.perf_counter() - t0:.0f} s, {result.stopped})"
+        f"{label}: IoU {result.history[0].iou:.3f} -> {result.history[-1].iou:.3f} in "
+        f"{result.history[-1].iteration} iterations ({time.perf_counter() - t0:.0f} s)"
     )
     print(f"outputs in {out.resolve()}: " + ", ".join(p.name for p in paths.values()))
-    return 0
+    print(f"stopped: {stop_reason(result)}")
+    return 130 if result.stopped == "interrupted" else 0

@@ -10,18 +10,23 @@ Other modules that write results (CSV, JSON, pictures) should use it too.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import re
 import secrets
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
+from otsil.errors import OutputExistsError, TooLargeError
 from otsil.mesh import Mesh
 
 __all__ = [
     "MESH_FORMATS",
     "atomic_path",
+    "is_partial",
     "load_mesh",
     "save_mesh",
     "read_mask",
@@ -84,9 +89,13 @@ def atomic_path(path: str | os.PathLike, overwrite: bool = False) -> Iterator[Pa
 
     Raises
     ------
+    OutputExistsError
+        (a ``ValueError``) If ``path`` exists and ``overwrite`` is False.
     ValueError
-        If ``path`` exists and ``overwrite`` is False, if it is a directory, or
-        if its directory does not exist.
+        If ``path`` is a directory, or if its directory does not exist.
+    OSError
+        If the file cannot be written (permissions, a full disk); the message
+        names ``path``, never the temporary file.
 
     Examples
     --------
@@ -103,31 +112,71 @@ def atomic_path(path: str | os.PathLike, overwrite: bool = False) -> Iterator[Pa
     if not dest.parent.is_dir():
         raise ValueError(f"cannot write {dest}: directory {dest.parent} does not exist; create it")
     if dest.exists() and not overwrite:
-        raise ValueError(f"{dest} already exists; pass overwrite=True to replace it")
+        raise OutputExistsError(dest)
     tmp = dest.with_name(f".{dest.name}.{secrets.token_hex(6)}.part{dest.suffix}")
-    os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
     try:
-        yield tmp
-        with open(tmp, "rb+") as fh:  # flush to disk before the rename makes it visible
-            os.fsync(fh.fileno())
-        if overwrite:
-            os.replace(tmp, dest)
-        else:
-            try:
-                os.link(tmp, dest)  # fails if dest appeared meanwhile, unlike a rename
-            except FileExistsError:
-                raise ValueError(
-                    f"{dest} already exists; pass overwrite=True to replace it"
-                ) from None
-            except OSError:  # file system without hard links
-                if dest.exists():
-                    raise ValueError(
-                        f"{dest} already exists; pass overwrite=True to replace it"
-                    ) from None
+        os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
+    except OSError as err:
+        raise _named(err, dest) from None
+    try:
+        try:
+            yield tmp
+        except (OSError, ValueError) as err:  # a writer's message names the temporary file
+            if str(tmp) in str(err) or getattr(err, "filename", None) == str(tmp):
+                raise _named(err, dest, tmp) from err
+            raise
+        try:
+            with open(tmp, "rb+") as fh:  # flush to disk before the rename makes it visible
+                os.fsync(fh.fileno())
+            if overwrite:
                 os.replace(tmp, dest)
+            else:
+                try:
+                    os.link(tmp, dest)  # fails if dest appeared meanwhile, unlike a rename
+                except FileExistsError:
+                    raise OutputExistsError(dest) from None
+                except OSError:  # file system without hard links
+                    if dest.exists():
+                        raise OutputExistsError(dest) from None
+                    os.replace(tmp, dest)
+        except OutputExistsError:
+            raise
+        except OSError as err:
+            raise _named(err, dest) from None
     finally:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+
+
+def _named(err: OSError | ValueError, dest: Path, tmp: Path | None = None) -> Exception:
+    """The same error about ``dest``, without the temporary file's name."""
+    if isinstance(err, OSError) and err.errno is not None:
+        reason = err.strerror or str(err)
+        fix = _OS_FIXES.get(err.errno, "check the folder and try again")
+        return type(err)(err.errno, f"cannot write {dest}: {reason}; {fix}")
+    text = str(err) if tmp is None else str(err).replace(str(tmp), str(dest))
+    return ValueError(text if str(dest) in text else f"cannot write {dest}: {text}")
+
+
+_OS_FIXES = {
+    errno.EACCES: "choose a folder you can write to",
+    errno.EPERM: "choose a folder you can write to",
+    errno.EROFS: "the file system is read-only; choose another folder",
+    errno.ENOSPC: "the disk is full; free some space or choose another folder",
+    errno.ENAMETOOLONG: "choose a shorter name",
+}
+
+
+def is_partial(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a temporary file :func:`atomic_path` left behind (a killed write).
+
+    Such files are hidden (``.NAME.XXXXXXXXXXXX.partEXT``) and never complete;
+    they can be deleted, and an output folder holding nothing else is empty.
+    """
+    return _PARTIAL.fullmatch(Path(path).name) is not None
+
+
+_PARTIAL = re.compile(r"\..+\.[0-9a-f]{12}\.part(\.[^.]*)?")
 
 
 # --------------------------------------------------------------------------- meshes
@@ -337,6 +386,7 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
         ) from err
 
     faces = faces.reshape(-1, 3) if faces.size else np.empty((0, 3), dtype=np.int64)
+    _check_complete(p, ext, header, len(vertices), len(faces))
     if len(faces) == 0:
         raise ValueError(
             f"{p} holds no triangle faces ({len(vertices)} vertices): it is a point cloud, "
@@ -348,6 +398,59 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
         return Mesh(vertices, faces, path=p.resolve())
     except (ValueError, TypeError) as err:
         raise ValueError(f"{p} is not a valid mesh: {err}") from err
+
+
+_OBJ_ZERO_INDEX = re.compile(rb"^[ \t]*f[ \t][^\n]*?(?<=[ \t])[-+]?0+(?=[/ \t\r\n]|$)", re.M)
+
+
+def _check_complete(p: Path, ext: str, ply_header, n_vertices: int, n_faces: int) -> None:
+    """Refuse what trimesh reads silently wrong: OBJ index 0 and truncated OFF/PLY bodies."""
+    if ext == "obj":
+        with open(p, "rb") as fh:
+            raw = fh.read()
+        hit = _OBJ_ZERO_INDEX.search(raw)
+        if hit:
+            end = raw.find(b"\n", hit.start())
+            line = raw[hit.start() : None if end < 0 else end].decode("ascii", "replace").strip()
+            raise ValueError(
+                f"{p}: face {line!r} uses vertex index 0, but OBJ counts vertices from 1; "
+                "the file is corrupt or 0-based: add 1 to every face index"
+            )
+        return
+    counts = None
+    if ext == "off":
+        counts = _off_counts(p)
+    elif ext == "ply" and ply_header is not None:
+        found = {name: count for name, count, _ in ply_header[1]}
+        counts = (found.get("vertex"), found.get("face"))
+    if counts is None:
+        return
+    want_v, want_f = counts
+    if (want_v is not None and n_vertices < want_v) or (want_f is not None and n_faces < want_f):
+        raise ValueError(
+            f"{p}: the {ext.upper()} header announces {want_v} vertices and {want_f} faces but "
+            f"the file holds {n_vertices} and {n_faces} (truncated file?); re-export or "
+            "re-download it"
+        )
+
+
+def _off_counts(p: Path) -> tuple[int, int] | None:
+    """Vertex and face counts from an OFF header, or None if it cannot be read."""
+    with open(p, "rb") as fh:
+        tokens: list[str] = []
+        for raw in fh:
+            line = raw.split(b"#", 1)[0].decode("ascii", "replace").split()
+            tokens += line
+            if len(tokens) >= 3 and tokens[0].upper().endswith("OFF"):
+                break
+            if len(tokens) > 8:
+                return None
+    if len(tokens) < 3 or not tokens[0].upper().endswith("OFF"):
+        return None
+    try:
+        return int(tokens[1]), int(tokens[2])
+    except ValueError:
+        return None
 
 
 def save_mesh(mesh: Mesh, path: str | os.PathLike, overwrite: bool = False) -> None:
@@ -428,22 +531,41 @@ def _encode(mesh: Mesh, ext: str) -> bytes:
 # --------------------------------------------------------------------------- masks
 
 
+#: Share of an image's pixels that may be mid-grey (between a quarter and three quarters
+#: of full scale) away from the outline before :func:`read_mask` warns: antialiased
+#: edges and JPEG noise stay below it, photos and soft masks do not.
+GREY_WARNING = 0.01
+
+
 def _open_image(p: Path):
     from PIL import Image, ImageOps, UnidentifiedImageError
+
+    from otsil.limits import MAX_SIDE, check_side
 
     if not p.exists():
         raise ValueError(f"mask file {p} does not exist; check the path")
     if not p.is_file():
         raise ValueError(f"{p} is not a file; give the path of a PNG, JPEG or TIFF mask")
     try:
-        with Image.open(p) as img:
-            img.load()
-            fmt = img.format
-            img = ImageOps.exif_transpose(img)  # the orientation viewers show
-            return img, fmt
+        with warnings.catch_warnings():
+            # the size is checked against otsil's own limit below, before decoding
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(p) as img:
+                check_side(*img.size, f"mask {p}", f"save it at most {MAX_SIDE} pixels a side", 1)
+                img.load()
+                fmt = img.format
+                img = ImageOps.exif_transpose(img)  # the orientation viewers show
+                return img, fmt
+    except Image.DecompressionBombError:  # not an OSError; raised before the size is known
+        raise TooLargeError(
+            f"mask {p} has more than {Image.MAX_IMAGE_PIXELS * 2:,} pixels, far above the limit "
+            f"of {MAX_SIDE} a side; save it at most {MAX_SIDE} pixels a side"
+        ) from None
     except UnidentifiedImageError:
         raise ValueError(f"{p} is not an image Pillow can read; give a PNG, JPEG or TIFF") from None
     except (OSError, SyntaxError, ValueError) as err:
+        if isinstance(err, ValueError) and str(err).startswith("mask "):
+            raise
         raise ValueError(f"could not read image {p} ({err}); is the file corrupt?") from err
 
 
@@ -461,6 +583,15 @@ def read_mask(path: str | os.PathLike) -> np.ndarray:
     inside, matching what :func:`write_mask` writes. EXIF orientation is
     applied. 32-bit integer and floating-point images are refused.
 
+    The image size is read from the header and checked against
+    :data:`otsil.limits.MAX_SIDE` before the pixels are decoded (targets
+    must also be at least :data:`otsil.limits.MIN_SIDE` a side, which
+    :func:`otsil.morph` checks). A ``UserWarning`` says when more than
+    :data:`GREY_WARNING` of the pixels are mid-grey (a quarter to three
+    quarters of full scale) more than two pixels from the thresholded
+    outline: a photo or a soft mask, whose threshold at half scale may not be
+    the silhouette meant.
+
     Parameters
     ----------
     path : str or os.PathLike
@@ -474,8 +605,10 @@ def read_mask(path: str | os.PathLike) -> np.ndarray:
     Raises
     ------
     ValueError
-        If the file is missing, not an image, corrupt, or of an unsupported
+        If the file is missing, not an image, corrupt, of an unsupported
         pixel type.
+    TooLargeError
+        (a ``ValueError``) If it is larger than 8192 pixels a side.
 
     Examples
     --------
@@ -490,29 +623,57 @@ def read_mask(path: str | os.PathLike) -> np.ndarray:
     mode = img.mode
     if mode == "1":
         return np.array(img, dtype=bool)
-    if mode.startswith("I;16"):
-        return np.asarray(img).astype(np.uint16) > 65535 / 2
-    if mode == "I" and fmt == "PNG":  # 16-bit grey PNG in some Pillow versions
-        return np.asarray(img) > 65535 / 2
-    if mode in ("I", "F") or mode.startswith(("I;32", "F;")):
+    if mode.startswith("I;16") or (mode == "I" and fmt == "PNG"):  # 16-bit grey
+        value, full = np.asarray(img), 65535
+    elif mode in ("I", "F") or mode.startswith(("I;32", "F;")):
         raise ValueError(
             f"{p} has 32-bit or floating-point pixels (mode {mode}); save the mask as 8- or "
             "16-bit grey"
         )
-    if mode == "P":
-        img = img.convert("RGBA" if "transparency" in img.info else "RGB")
-    elif mode not in ("L", "LA", "RGB", "RGBA"):
-        img = img.convert("RGBA" if "A" in img.getbands() else "RGB")
-    a = np.asarray(img).astype(np.float64)
-    if a.ndim == 2:
-        a = a[..., None]
-    if img.mode in ("LA", "RGBA") and np.any(a[..., -1] < 255):
-        value = a[..., -1]
-    elif a.shape[-1] >= 3:
-        value = 0.299 * a[..., 0] + 0.587 * a[..., 1] + 0.114 * a[..., 2]
     else:
-        value = a[..., 0]
-    return value > 255 / 2
+        value, full = _value_8bit(img)
+    value = value.astype(np.int64 if full > 255 else np.int32)  # no uint8 overflow below
+    mask = 2 * value > full
+    _warn_if_grey(p, value, full, mask)
+    return mask
+
+
+def _value_8bit(img) -> tuple[np.ndarray, int]:
+    """Alpha or luminance of an 8-bit image as integers, and their full scale."""
+    if img.mode == "P":
+        img = img.convert("RGBA" if "transparency" in img.info else "RGB")
+    elif img.mode not in ("L", "LA", "RGB", "RGBA"):
+        img = img.convert("RGBA" if "A" in img.getbands() else "RGB")
+    a = np.asarray(img)
+    if a.ndim == 2:
+        return a, 255
+    if img.mode in ("LA", "RGBA") and np.any(a[..., -1] < 255):
+        return a[..., -1], 255
+    if a.shape[-1] >= 3:
+        # 1000 × (0.299 R + 0.587 G + 0.114 B) in integers: the same threshold, a quarter
+        # of float64's memory on large images
+        r, g, b = (a[..., k].astype(np.uint32) for k in range(3))
+        return 299 * r + 587 * g + 114 * b, 255_000
+    return a[..., 0], 255
+
+
+def _warn_if_grey(p: Path, value: np.ndarray, full: int, mask: np.ndarray) -> None:
+    grey = (4 * value > full) & (4 * value < 3 * full)
+    if grey.mean() <= GREY_WARNING:
+        return
+    from scipy.ndimage import binary_dilation, binary_erosion
+
+    edge = binary_dilation(mask) & ~binary_erosion(mask)
+    near = binary_dilation(edge, iterations=2)  # antialiasing and JPEG ringing live here
+    share = float((grey & ~near).mean())
+    if share > GREY_WARNING:
+        warnings.warn(
+            f"{p}: {share:.1%} of its pixels are mid-grey (25-75% of full scale) away from the "
+            f"outline, more than the {GREY_WARNING:.0%} a binary mask has: is it a photo or a "
+            "soft mask? It is thresholded at half scale; save a black-and-white mask to be sure",
+            UserWarning,
+            stacklevel=3,
+        )
 
 
 def write_mask(path: str | os.PathLike, mask: np.ndarray, overwrite: bool = False) -> None:

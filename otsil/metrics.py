@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
-__all__ = ["iou", "check_mask"]
+__all__ = ["iou", "check_mask", "check_target_mask"]
 
 
 def check_mask(mask, name: str = "mask") -> np.ndarray:
@@ -27,6 +29,45 @@ def check_mask(mask, name: str = "mask") -> np.ndarray:
             "e.g. mask > 0.5, or read it with otsil.read_mask"
         )
     return m.astype(bool)
+
+
+def check_target_mask(mask, name: str = "target mask", camera=None) -> np.ndarray:
+    """Validate a target silhouette: :func:`check_mask`, a usable size, not empty.
+
+    A target must be at least :data:`otsil.limits.MIN_SIDE` pixels a side and
+    at most :data:`otsil.limits.MAX_SIDE`, hold a foreground pixel, and, when
+    ``camera`` is given, have the camera's resolution (a mask of another size
+    would be compared with renders it does not line up with). A mask whose
+    whole image border is foreground warns: object silhouettes rarely fill
+    the frame's edge, inverted ones (object black on white) always do.
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (H, W)
+    """
+    from otsil.limits import check_side
+
+    m = check_mask(mask, name)
+    h, w = m.shape
+    check_side(w, h, name, "give a larger mask" if min(w, h) < 64 else "downscale the mask")
+    if camera is not None and (w, h) != tuple(camera.resolution):
+        cw, ch = camera.resolution
+        raise ValueError(
+            f"{name} is {w}x{h} pixels but its camera renders {cw}x{ch}; render the mask "
+            f"at the camera's size or pass camera.with_resolution(({w}, {h}))"
+        )
+    if not m.any():
+        raise ValueError(f"{name} is empty (no foreground pixels); check the image or the camera")
+    border = np.concatenate([m[0], m[-1], m[:, 0], m[:, -1]])
+    if border.all():
+        what = "every pixel is foreground" if m.all() else "its whole border is foreground"
+        warnings.warn(
+            f"{name}: {what}; is it inverted? The object must be white (or opaque) on a "
+            "black (or transparent) background",
+            UserWarning,
+            stacklevel=3,
+        )
+    return m
 
 
 def iou(a, b) -> float:

@@ -100,23 +100,25 @@ def prepare_target(target, camera: Camera | None, resolution, normalize: bool):
     """
     from otsil.data import resolve_mesh
     from otsil.io import read_mask
-    from otsil.metrics import check_mask
+    from otsil.limits import check_side
+    from otsil.metrics import check_target_mask
     from otsil.raster import rasterize
 
     if _is_image(target):
         target = read_mask(target)
     if isinstance(target, np.ndarray):
-        mask = check_mask(target, "target mask")
-        h, w = mask.shape
-        camera = Camera.default((w, h)) if camera is None else camera.with_resolution((w, h))
-    else:
-        mesh = target if isinstance(target, Mesh) else resolve_mesh(target)
-        mesh = normalize_mesh(mesh) if normalize else mesh
-        camera = Camera.default(resolution) if camera is None else camera
-        mask = rasterize(mesh, camera).mask
+        mask = check_target_mask(target, "target mask", camera)  # its size is the camera's
+        camera = Camera.default(mask.shape[::-1]) if camera is None else camera
+        return mask, camera
+    mesh = target if isinstance(target, Mesh) else resolve_mesh(target)
+    mesh = normalize_mesh(mesh) if normalize else mesh
+    camera = Camera.default(resolution) if camera is None else camera
+    check_side(*camera.resolution, "the evaluation resolution", "pass a resolution in 16..8192")
+    mask = rasterize(mesh, camera).mask
     if not mask.any():
         raise ValueError(
-            "the target mask is empty (no foreground pixels); check the image or the camera"
+            "the target mask is empty (no foreground pixels): the target mesh renders outside "
+            "the image; check the camera, or normalise the mesh"
         )
     return mask, camera
 
@@ -128,8 +130,11 @@ def prepare_views(target, camera: Camera | None, resolution, normalize: bool) ->
 
     pairs = target if _is_view_list(target) else [(camera, target)]
     views = []
-    for cam, spec in pairs:
-        mask, cam = prepare_target(spec, cam, resolution, normalize)
+    for k, (cam, spec) in enumerate(pairs):
+        try:
+            mask, cam = prepare_target(spec, cam, resolution, normalize)
+        except ValueError as err:  # say which view, when there are several
+            raise type(err)(f"view {k}: {err}" if len(pairs) > 1 else str(err)) from err
         views.append(View(cam, mask, Target.from_mask(mask)))
     if len(views) > 1:
         _warn_if_inconsistent(views)

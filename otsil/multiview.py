@@ -29,6 +29,7 @@ __all__ = [
     "ring_cameras",
     "sphere_cameras",
     "load_views",
+    "VIEW_KEYS",
 ]
 
 COMBINE_RULES = ("rim", "facing", "mean")
@@ -300,14 +301,28 @@ def sphere_cameras(
     return cams
 
 
+#: Keys of one entry of a views file and what each holds (the message for a wrong value).
+VIEW_KEYS = {
+    "mask": "the mask image's path, a string (relative to the views file)",
+    "eye": "the camera position, a list of 3 numbers",
+    "target": "the point looked at, a list of 3 numbers (default [0, 0, 0])",
+    "up": "the world direction that is up in the image, a list of 3 numbers (default [0, 1, 0])",
+    "fov": f"the vertical field of view, a number of degrees in (0, 180) (default {DEFAULT_FOV:g})",
+    "orthographic": "true or false (a JSON boolean, default false)",
+}
+
+
 def load_views(path) -> list[tuple[Camera, np.ndarray]]:
     """Read a views file: JSON ``{"views": [{"mask": ..., "eye": ..., ...}, ...]}``.
 
     Each entry names a mask image (relative to the file) and a look-at camera:
     ``eye`` (required), ``target`` (default origin), ``up`` (default +y),
-    ``fov`` (vertical degrees, default 40) and ``orthographic`` (default
-    false). The mask's size sets that camera's resolution. Returns the
-    ``(camera, mask)`` pairs :func:`otsil.morph` accepts.
+    ``fov`` (vertical degrees, default 40) and ``orthographic`` (a JSON
+    boolean, default false); :data:`VIEW_KEYS` lists them. The schema is
+    strict: an unknown key (a misspelling) or a value of the wrong type is an
+    error naming the view's index and the key, never silently a default. The
+    mask's size sets that camera's resolution. Returns the ``(camera, mask)``
+    pairs :func:`otsil.morph` accepts.
 
     Examples
     --------
@@ -320,30 +335,79 @@ def load_views(path) -> list[tuple[Camera, np.ndarray]]:
     from pathlib import Path
 
     from otsil.io import read_mask
+    from otsil.metrics import check_target_mask
 
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
     except FileNotFoundError:
-        raise ValueError(f"views file {path} does not exist") from None
+        raise ValueError(f"views file {path} does not exist; check the path") from None
+    except IsADirectoryError:
+        raise ValueError(f"views file {path} is a folder; give the JSON file") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ValueError(f"cannot read views file {path}: {err}") from None
-    entries = doc.get("views") if isinstance(doc, dict) else None
+        raise ValueError(f"cannot read views file {path} ({err}); it must be JSON") from None
+    if not isinstance(doc, dict) or set(doc) - {"views"}:
+        extra = sorted(set(doc) - {"views"}) if isinstance(doc, dict) else None
+        raise ValueError(
+            f"views file {path} must be a JSON object with the single key 'views'"
+            + (f", not {extra}" if extra else "")
+            + '; e.g. {"views": [{"mask": "front.png", "eye": [0, 0, 3.5]}]}'
+        )
+    entries = doc.get("views")
     if not isinstance(entries, list) or not entries:
         raise ValueError(f"views file {path} needs a non-empty list under the key 'views'")
     pairs = []
     for k, entry in enumerate(entries):
-        if not isinstance(entry, dict) or "mask" not in entry or "eye" not in entry:
-            raise ValueError(f"view {k} of {path} needs at least 'mask' and 'eye'")
-        mask = read_mask(path.parent / entry["mask"])
+        where = f"views file {path}, view {k}"
+        if not isinstance(entry, dict):
+            raise ValueError(f"{where}: expected an object with keys {list(VIEW_KEYS)}")
+        unknown = sorted(set(entry) - set(VIEW_KEYS))
+        if unknown:
+            raise ValueError(
+                f"{where}: unknown key {unknown[0]!r}; the valid keys are {', '.join(VIEW_KEYS)}"
+            )
+        missing = [key for key in ("mask", "eye") if key not in entry]
+        if missing:
+            raise ValueError(f"{where} needs at least 'mask' and 'eye' (missing {missing[0]!r})")
+        if not isinstance(entry["mask"], str) or not entry["mask"]:
+            raise ValueError(f"{where}, key 'mask': expected {VIEW_KEYS['mask']}")
+        point = {key: _view_point(entry, key, where) for key in ("eye", "target", "up")}
+        fov = entry.get("fov", DEFAULT_FOV)
+        if isinstance(fov, bool) or not isinstance(fov, int | float) or not 0 < fov < 180:
+            raise ValueError(f"{where}, key 'fov': expected {VIEW_KEYS['fov']}, got {fov!r}")
+        ortho = entry.get("orthographic", False)
+        if not isinstance(ortho, bool):
+            raise ValueError(
+                f"{where}, key 'orthographic': expected {VIEW_KEYS['orthographic']}, got {ortho!r}"
+            )
+        try:
+            mask = read_mask(path.parent / entry["mask"])
+            mask = check_target_mask(mask, f"mask {path.parent / entry['mask']}")
+        except ValueError as err:
+            raise type(err)(f"{where}, key 'mask': {err}") from None
         h, w = mask.shape
-        cam = Camera.look_at(
-            entry["eye"],
-            target=entry.get("target", (0.0, 0.0, 0.0)),
-            up=entry.get("up", (0.0, 1.0, 0.0)),
-            fov=float(entry.get("fov", DEFAULT_FOV)),
-            resolution=(w, h),
-            orthographic=bool(entry.get("orthographic", False)),
-        )
+        try:
+            cam = Camera.look_at(
+                point["eye"], point["target"], point["up"], fov=float(fov),
+                resolution=(w, h), orthographic=ortho,
+            )  # fmt: skip
+        except ValueError as err:
+            raise ValueError(f"{where}: {err}") from None
         pairs.append((cam, mask))
     return pairs
+
+
+def _view_point(entry: dict, key: str, where: str) -> tuple[float, float, float] | None:
+    defaults = {"target": (0.0, 0.0, 0.0), "up": (0.0, 1.0, 0.0)}
+    if key not in entry:
+        return defaults[key]
+    value = entry[key]
+    ok = isinstance(value, list) and len(value) == 3
+    ok = ok and all(isinstance(x, int | float) and not isinstance(x, bool) for x in value)
+    try:
+        point = tuple(float(x) for x in value) if ok else ()
+    except OverflowError:  # an integer too large for a float
+        point = ()
+    if len(point) != 3 or not np.all(np.isfinite(point)):
+        raise ValueError(f"{where}, key {key!r}: expected {VIEW_KEYS[key]}, got {value!r}")
+    return point

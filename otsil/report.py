@@ -1,23 +1,42 @@
-"""Write a morph's outputs: meshes, history tables, IoU plot, filmstrip and GIF.
+"""Write a morph's outputs: meshes, history tables, IoU plot, filmstrip, GIF and run record.
 
 Every file is written atomically (a temporary file, then a rename), so an
-interrupted run leaves complete files or none.
+interrupted run leaves complete files or none. ``run.json`` (:class:`RunRecord`)
+records what was run (inputs with their SHA-256, settings, command line,
+versions, machine) and lists every file the run wrote; it is rewritten as the
+run goes, so even a killed run leaves the list, and ``--force`` removes exactly
+those files before the next run into the folder (:func:`prepare_out_folder`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import hashlib
 import json
-from collections.abc import Mapping, Sequence
+import os
+import platform
+import re
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from otsil.io import atomic_path, save_mesh
+from otsil.io import atomic_path, is_partial, save_mesh
+from otsil.mesh import Mesh
 from otsil.morph import MorphResult
 from otsil.render import overlay_outline, shade
 
 __all__ = [
+    "MANIFEST",
+    "MORPH_OUTPUTS",
+    "RunRecord",
+    "BestMesh",
+    "prepare_out_folder",
+    "previous_outputs",
+    "describe_input",
+    "stop_reason",
     "write_outputs",
     "write_history",
     "plot_iou",
@@ -25,6 +44,263 @@ __all__ = [
     "write_gif",
     "snapshot_name",
 ]
+
+#: The run record's file name.
+MANIFEST = "run.json"
+#: The files ``otsil morph`` writes besides the ``mesh_NNNN.obj`` snapshots.
+MORPH_OUTPUTS = (
+    "final.obj",
+    "best.obj",
+    "history.csv",
+    "history.json",
+    "iou.png",
+    "filmstrip.png",
+    "morph.gif",
+    MANIFEST,
+)
+_SNAPSHOT = re.compile(r"mesh_\d{4,}\.obj")
+#: Outline colour of the target in the pictures (as :func:`otsil.render.overlay_outline`).
+TARGET_COLOUR = (0.85, 0.1, 0.1)
+#: Packages whose versions a run record lists.
+_PACKAGES = (
+    "numpy", "scipy", "POT", "numba", "llvmlite", "trimesh", "libigl", "scikit-image",
+    "matplotlib", "imageio", "pillow", "tqdm", "pooch",
+)  # fmt: skip
+
+
+def morph_writes(name: str) -> bool:
+    """Whether ``otsil morph`` writes a file of this name (relative to its folder)."""
+    return name in MORPH_OUTPUTS or _SNAPSHOT.fullmatch(name) is not None
+
+
+# --------------------------------------------------------------------------- run records
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def describe_input(role: str, spec) -> dict:
+    """A run record's entry for one input: a registry name, or a file with its SHA-256."""
+    from otsil.data import BUILTINS, MODELS
+    from otsil.data import path as model_path
+
+    if isinstance(spec, str) and spec in BUILTINS:
+        return {"role": role, "name": spec, "kind": "built-in shape"}
+    if isinstance(spec, str) and spec in MODELS:
+        file = model_path(spec)
+        return {"role": role, "name": spec, "path": str(file), "sha256": _sha256(file)}
+    if isinstance(spec, str | os.PathLike) and Path(spec).is_file():
+        file = Path(spec).resolve()
+        return {"role": role, "path": str(file), "sha256": _sha256(file)}
+    return {"role": role, "kind": type(spec).__name__}
+
+
+def _versions() -> dict[str, str | None]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in ("otsil", *_PACKAGES):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _machine() -> dict:
+    from otsil.limits import available_memory
+
+    return {
+        "system": platform.system(),
+        "release": platform.release(),
+        "machine": platform.machine(),
+        "processor": platform.processor() or None,
+        "cpus": os.cpu_count(),
+        "memory_available": available_memory(),
+    }
+
+
+class RunRecord:
+    """``run.json`` of one run: what was run, and every file the run wrote so far.
+
+    Written when created and rewritten (atomically) by :meth:`wrote` and
+    :meth:`finish`, so a run killed at any point leaves a record listing its
+    files. File names are stored relative to the output folder.
+
+    Parameters
+    ----------
+    out : Path
+        The output folder (it must exist).
+    command : sequence of str
+        The command line.
+    inputs : list of dict
+        :func:`describe_input` entries.
+    settings : dict
+        Strategy, integrator and their options, resolution, view, ...
+    """
+
+    def __init__(self, out: Path, command: Sequence[str], inputs: list[dict], settings: dict):
+        self.out = Path(out)
+        self.doc = {
+            "otsil": _versions()["otsil"],
+            "command": list(command),
+            "inputs": inputs,
+            "settings": settings,
+            "versions": _versions(),
+            "machine": _machine(),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "status": "running",
+            "files": [],
+        }
+        self._save()
+
+    def wrote(self, path: Path) -> Path:
+        """Add ``path`` (inside the folder) to the record's files; returns it."""
+        name = Path(path).resolve().relative_to(self.out.resolve()).as_posix()
+        if name not in self.doc["files"]:
+            self.doc["files"].append(name)
+            self._save()
+        return Path(path)
+
+    def finish(self, **fields) -> None:
+        """Record how the run ended (``status``, results) and save."""
+        self.doc.update(fields)
+        self.doc["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        self._save()
+
+    def _save(self) -> None:
+        with atomic_path(self.out / MANIFEST, overwrite=True) as tmp:
+            tmp.write_text(json.dumps(self.doc, indent=1, default=_json_default))
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    return repr(value)
+
+
+def previous_outputs(out: Path) -> list[Path]:
+    """The files the last run into ``out`` wrote, read from its ``run.json`` (and that file).
+
+    Names that would leave the folder (absolute, ``..``) are ignored; an
+    unreadable record gives an empty list (nothing is removed on a guess).
+    """
+    out = Path(out)
+    try:
+        doc = json.loads((out / MANIFEST).read_text())
+        names = [n for n in doc.get("files", []) if isinstance(n, str)]
+    except (OSError, ValueError, AttributeError):
+        return []
+    root = out.resolve()
+    files = [out / MANIFEST]
+    for name in names:
+        p = out / name
+        if not Path(name).is_absolute() and ".." not in Path(name).parts:
+            with contextlib.suppress(OSError):
+                if p.resolve().is_relative_to(root):
+                    files.append(p)
+    return files
+
+
+def prepare_out_folder(
+    out: Path,
+    force: bool,
+    inputs: Iterable[tuple[str, Path]] = (),
+    writes: Callable[[str], bool] = morph_writes,
+) -> None:
+    """Check an output folder before a run and, with ``force``, remove the previous run's files.
+
+    Refuses (``ValueError``, with the command line's option names): an
+    ``out`` that is a file; a folder holding anything but leftover temporary
+    files of killed writes, unless ``force``; and, even with ``force``, an
+    input (``(role, path)`` pairs) inside the folder that this run would
+    overwrite (``writes(name)``) or that the previous run wrote. With
+    ``force`` it then deletes the files the previous run's ``run.json``
+    lists and the leftover temporary files, and nothing else.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: file exists and is not a folder; give a folder name")
+    if not out.is_dir():
+        return
+    entries = [p for p in out.iterdir() if not is_partial(p)]
+    if entries and not force:
+        raise ValueError(
+            f"output folder {out} exists and is not empty; pass --force to replace its "
+            "previous run, or pick another --out"
+        )
+    previous = previous_outputs(out)
+    doomed = {p.resolve() for p in previous}
+    root = out.resolve()
+    for role, path in inputs:
+        p = Path(path).resolve()
+        if not p.is_relative_to(root):
+            continue
+        if p in doomed or writes(p.relative_to(root).as_posix()):
+            raise ValueError(
+                f"{role} {path} lies in the output folder {out} and would be overwritten, even "
+                "with --force; copy it out of the folder or pick another --out"
+            )
+    for p in [*previous, *(q for q in out.rglob(".*") if is_partial(q))]:
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+    for d in sorted({p.parent for p in previous}, key=lambda q: -len(q.parts)):
+        if d.resolve() != root:
+            with contextlib.suppress(OSError):
+                d.rmdir()  # only if empty
+
+
+class BestMesh:
+    """Callback that keeps the best iteration's mesh (``morph(callback=...)``, chained)."""
+
+    def __init__(self, then: Callable | None = None):
+        self.then, self.iteration, self.iou, self.mesh = then, None, -np.inf, None
+
+    def __call__(self, record, mesh: Mesh):
+        if record.iou > self.iou:
+            self.iteration, self.iou, self.mesh = record.iteration, record.iou, mesh
+        return None if self.then is None else self.then(record, mesh)
+
+    def of(self, result: MorphResult) -> tuple[int, Mesh]:
+        """The best iteration of ``result`` (the start included) and its mesh.
+
+        Without the mesh of the best iteration (not saved, not seen by this
+        callback), the best of the saved iterations.
+        """
+        best = max(result.history, key=lambda r: r.iou)  # first of equals: the earliest
+        if best.iteration in result.snapshots:
+            return best.iteration, result.mesh_at(best.iteration)
+        if self.mesh is not None and self.iteration == best.iteration:
+            return self.iteration, self.mesh
+        saved = [r for r in result.history if r.iteration in result.snapshots]
+        it = max(saved, key=lambda r: r.iou).iteration
+        return it, result.mesh_at(it)
+
+
+def stop_reason(result: MorphResult, terminated: bool = False) -> str:
+    """Why a run ended, in words (the command line's last line)."""
+    last = result.history[-1].iteration
+    reasons = {
+        "iterations": f"reached {last} iterations",
+        "target_iou": f"reached the target IoU after {last} iterations",
+        "stalled": f"the IoU stopped improving; {last} iterations",
+        "callback": f"the callback asked to stop after {last} iterations",
+        "interrupted": (
+            f"terminated (SIGTERM) after {last} iterations"
+            if terminated
+            else f"interrupted (Ctrl-C) after {last} iterations"
+        ),
+    }
+    return reasons.get(result.stopped, result.message or result.stopped)
 
 
 def snapshot_name(iteration: int) -> str:
@@ -57,23 +333,35 @@ def _json_value(v):
     return v
 
 
-def plot_iou(results: Mapping[str, MorphResult], path: Path, title: str = "") -> Path:
-    """IoU per iteration for one or several runs."""
-    from matplotlib.figure import Figure  # no pyplot: leave the caller's backend alone
+def plot_iou(
+    results: Mapping[str, MorphResult], path: Path, title: str = "", subtitle: str = ""
+) -> Path:
+    """IoU per iteration for one or several runs; each run's best IoU is marked.
 
-    fig = Figure(figsize=(5, 3.2), dpi=120)
+    ``title`` (e.g. ``"puppet -> blob"``) and ``subtitle`` (strategy,
+    integrator, resolution) say what was run.
+    """
+    from matplotlib.figure import Figure  # no pyplot: leave the caller's backend alone
+    from matplotlib.ticker import MaxNLocator
+
+    fig = Figure(figsize=(5.6, 3.6), dpi=120)
     ax = fig.subplots()
     for name, res in results.items():
         its = [r.iteration for r in res.history]
-        ax.plot(its, res.iou, label=name)
+        (line,) = ax.plot(its, res.iou, label=name)
+        k = int(np.argmax(res.iou))
+        ax.plot(
+            [its[k]], [res.iou[k]], "o", color=line.get_color(),
+            label=f"best {res.iou[k]:.3f} at iteration {its[k]}",
+        )  # fmt: skip
     ax.set_xlabel("iteration")
-    ax.set_ylabel("IoU")
-    ax.set_ylim(0, 1)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_ylabel("IoU with the target silhouette")
+    ax.set_ylim(0, 1.02)
     ax.grid(alpha=0.3)
-    if len(results) > 1:
-        ax.legend()
-    if title:
-        ax.set_title(title)
+    ax.legend(fontsize=7, loc="lower right")
+    if title or subtitle:
+        ax.set_title("\n".join(filter(None, [title, subtitle])), fontsize=9)
     fig.tight_layout()
     with atomic_path(path, overwrite=True) as tmp:
         fig.savefig(tmp, format="png")
@@ -87,7 +375,24 @@ def _frame(result: MorphResult, iteration: int, resolution: int) -> np.ndarray:
     img = shade(result.mesh_at(iteration), cam)
     h, w = img.shape[:2]
     target = resize(result.target.astype(float), (h, w), order=1, anti_aliasing=True) > 0.5
-    return overlay_outline(img, target, width=max(1, resolution // 256))
+    return overlay_outline(img, target, color=TARGET_COLOUR, width=max(1, resolution // 256))
+
+
+def evenly_spaced(saved: Sequence[int], most: int = 7) -> list[int]:
+    """Up to ``most`` of the ``saved`` iterations, first and last included, as evenly spaced
+    in iteration number as the saved ones allow (a frame's distance from the ideal even
+    spacing is at most a tenth of the spacing when some count achieves it)."""
+    saved = sorted(saved)
+    if len(saved) <= 2:
+        return saved
+    for n in range(min(most, len(saved)), 1, -1):
+        ideal = np.linspace(saved[0], saved[-1], n)
+        picks = [min(saved, key=lambda s, t=t: abs(s - t)) for t in ideal]
+        spacing = (saved[-1] - saved[0]) / (n - 1)
+        if len(set(picks)) == n and max(abs(np.array(picks) - ideal)) <= 0.1 * spacing:
+            return picks
+    idx = np.linspace(0, len(saved) - 1, min(most, len(saved)))
+    return sorted({saved[round(k)] for k in idx})
 
 
 def filmstrip(
@@ -97,55 +402,118 @@ def filmstrip(
     resolution: int = 256,
     label: str = "",
 ) -> Path:
-    """Shaded renders of the mesh at saved iterations, the target's outline in red (Fig. 4)."""
+    """Shaded renders of the mesh at saved iterations, the target's outline in red (Fig. 4).
+
+    Without ``iterations``, up to seven saved iterations evenly spaced from the
+    start to the end (:func:`evenly_spaced`). A legend names the red outline.
+    """
     from matplotlib.figure import Figure  # no pyplot: leave the caller's backend alone
+    from matplotlib.lines import Line2D
 
     saved = sorted(result.snapshots)
     if iterations is None:
-        iterations = [saved[round(k)] for k in np.linspace(0, len(saved) - 1, min(7, len(saved)))]
+        iterations = evenly_spaced(saved)
     its = [i for i in iterations if i in result.snapshots] or saved
     iou = {r.iteration: r.iou for r in result.history}
-    fig = Figure(figsize=(2.2 * len(its), 2.5), dpi=110)
+    fig = Figure(figsize=(2.2 * max(len(its), 2), 2.9), dpi=110)
     axes = fig.subplots(1, len(its), squeeze=False)
     for ax, it in zip(axes[0], its, strict=True):
         ax.imshow(_frame(result, it, resolution))
-        ax.set_title(f"it {it}  IoU {iou.get(it, float('nan')):.3f}", fontsize=8)
+        ax.set_title(f"iteration {it}\nIoU {iou.get(it, float('nan')):.3f}", fontsize=8)
         ax.axis("off")
     if label:
         fig.suptitle(label, fontsize=9)
-    fig.tight_layout()
+    proxy = Line2D([], [], color=TARGET_COLOUR, lw=2, label="target silhouette (outline)")
+    fig.legend(handles=[proxy], loc="lower center", fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     with atomic_path(path, overwrite=True) as tmp:
         fig.savefig(tmp, format="png")
     return path
 
 
-def write_gif(result: MorphResult, path: Path, resolution: int = 256, fps: int = 8) -> Path:
-    """An animated GIF through every saved iteration."""
+def _label_frame(image: np.ndarray, text: str) -> np.ndarray:
+    """``image`` (H, W, 3) uint8 with a white band on top holding ``text``."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    h, w = image.shape[:2]
+    band = max(12, h // 12)
+    canvas = Image.new("RGB", (w, h + band), "white")
+    canvas.paste(Image.fromarray(image), (0, band))
+    font = ImageFont.load_default(size=max(8, int(band * 0.7)))
+    ImageDraw.Draw(canvas).text((4, band // 2), text, fill=(0, 0, 0), font=font, anchor="lm")
+    return np.asarray(canvas)
+
+
+def write_gif(
+    result: MorphResult, path: Path, resolution: int = 256, fps: float = 3, hold: float = 1.5
+) -> Path:
+    """An animated GIF with one labelled frame (iteration, IoU) per saved iteration.
+
+    Frames last ``1 / fps`` seconds and the last one ``hold`` seconds, so the
+    result stays on screen before the loop restarts.
+    """
     import imageio.v3 as iio
 
+    iou = {r.iteration: r.iou for r in result.history}
+    its = sorted(result.snapshots)
     frames = [
-        (np.clip(_frame(result, it, resolution), 0, 1) * 255).astype(np.uint8)
-        for it in sorted(result.snapshots)
+        _label_frame(
+            (np.clip(_frame(result, it, resolution), 0, 1) * 255).astype(np.uint8),
+            f"iteration {it}   IoU {iou.get(it, float('nan')):.3f}",
+        )
+        for it in its
     ]
+    durations = [1000 / fps] * (len(frames) - 1) + [1000 * hold]
     with atomic_path(path, overwrite=True) as tmp:
-        iio.imwrite(tmp, frames, extension=".gif", duration=1000 / fps, loop=0)
+        iio.imwrite(tmp, frames, extension=".gif", duration=durations, loop=0)
     return path
 
 
-def write_outputs(result: MorphResult, out: Path, label: str = "") -> dict[str, Path]:
-    """Everything ``otsil morph`` writes into its output folder; returns the paths by role."""
+def write_outputs(
+    result: MorphResult,
+    out: Path,
+    label: str = "",
+    *,
+    subtitle: str = "",
+    best: BestMesh | None = None,
+    record: RunRecord | None = None,
+) -> dict[str, Path]:
+    """Everything ``otsil morph`` writes into its output folder; returns the paths by role.
+
+    ``final.obj`` is the last mesh, ``best.obj`` the mesh of the best IoU
+    (the start included; it needs the mesh, so pass the :class:`BestMesh` the
+    run used as callback unless the best iteration was saved). Every file
+    written is added to ``record``.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    wrote = (lambda p: p) if record is None else record.wrote
     paths: dict[str, Path] = {}
     for it in sorted(result.snapshots):
         p = out / snapshot_name(it)
         if not p.exists():
             save_mesh(result.mesh_at(it), p)
+        wrote(p)
     final = out / "final.obj"
     save_mesh(result.mesh, final, overwrite=True)
-    paths["final"] = final
-    paths["history_csv"], paths["history_json"] = write_history(result, out)
-    paths["iou"] = plot_iou({label or "otsil": result}, out / "iou.png", title=label)
-    paths["filmstrip"] = filmstrip(result, out / "filmstrip.png", label=label)
-    paths["gif"] = write_gif(result, out / "morph.gif")
+    paths["final"] = wrote(final)
+    best_it, best_mesh = (best or BestMesh()).of(result)
+    save_mesh(best_mesh, out / "best.obj", overwrite=True)
+    paths["best"] = wrote(out / "best.obj")
+    paths["history_csv"], paths["history_json"] = map(wrote, write_history(result, out))
+    paths["iou"] = wrote(
+        plot_iou({label or "otsil": result}, out / "iou.png", title=label, subtitle=subtitle)
+    )
+    paths["filmstrip"] = wrote(filmstrip(result, out / "filmstrip.png", label=label))
+    paths["gif"] = wrote(write_gif(result, out / "morph.gif"))
+    if record is not None:
+        record.finish(
+            status=result.stopped,
+            message=result.message,
+            iterations=result.history[-1].iteration,
+            first_iou=result.history[0].iou,
+            final_iou=result.history[-1].iou,
+            best_iou=float(max(result.iou)),
+            best_iteration=best_it,
+        )
     return paths

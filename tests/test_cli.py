@@ -39,7 +39,10 @@ def test_render_writes_a_mask_the_morph_accepts(tmp_path, capsys):
         (["render", "sphere", "--res", "0", "--out", "x.png"], "positive integer"),
         (["render", "sphere", "--view", "sideways", "--out", "x.png"], "invalid choice"),
         (["morph", "sphere", "blob", "--strategy", "voxels", "--iters", "1"], "unknown strategy"),
-        (["morph", "sphere", "blob", "--integrator", "sgd", "--iters", "1"], "unknown integrator"),
+        (
+            ["morph", "sphere", "blob", "--integrator", "sgd", "--iters", "1"],
+            "invalid choice: 'sgd'",
+        ),
         (["frobnicate"], "invalid choice"),
     ],
 )

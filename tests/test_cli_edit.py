@@ -78,7 +78,7 @@ def test_edit_mask_warp_matches_the_library(tmp_path, capsys):
         (["--rotate", "32,32,45,10", "--box", "5,5,1,1"], "X0 < X1"),
         (["--box", "0,0,9,9", "--warp", "1,1:2,2"], "give --rotate too"),
         (["--warp", "1,1:2,2;3,3"], "source:destination"),
-        (["--warp", "1,1:2,2", "--method", "cage"], "unknown warp method"),
+        (["--warp", "1,1:2,2", "--method", "cage"], "invalid choice: 'cage'"),
         (["--warp", "1,1:2,99"], "outside"),
         (["--rotate", "32,32,45,10", "--warp", "1,1:2,2"], "not allowed with"),
         ([], "one of the arguments"),
@@ -143,8 +143,8 @@ def test_animate_mistakes_give_one_line(tmp_path, capsys):
         (["no_such_mesh.obj", str(edited)], "no_such_mesh"),
         (["sphere", str(tmp_path / "nope.png")], "nope.png"),
         (["sphere", str(edited), "--strategy", "voxels"], "unknown strategy"),
-        (["sphere", str(edited), "--integrator", "sgd"], "unknown integrator"),
-        (["sphere", str(edited), "--fps", "0"], "positive integer"),
+        (["sphere", str(edited), "--integrator", "sgd"], "invalid choice: 'sgd'"),
+        (["sphere", str(edited), "--fps", "0"], "expected 1 to 50"),
     ]:
         code, _, err = run(capsys, "animate", *args, "--out", str(tmp_path / "o"), "--quiet")
         lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("usage:")]

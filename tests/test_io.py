@@ -249,7 +249,7 @@ def test_save_refuses_existing_and_source(tmp_path):
     before = src.read_bytes()
     with pytest.raises(ValueError, match="the file this mesh was loaded from"):
         save_mesh(loaded, src)
-    with pytest.raises(ValueError, match="already exists; pass overwrite=True"):
+    with pytest.raises(ValueError, match="file exists; pass overwrite=True"):
         save_mesh(box((2, 2, 2)), src)
     assert src.read_bytes() == before
     save_mesh(box((2, 2, 2)), src, overwrite=True)
@@ -280,7 +280,7 @@ def test_atomic_path_failure_leaves_destination_untouched(tmp_path):
 
 def test_atomic_path_refuses_file_created_meanwhile(tmp_path):
     dest = tmp_path / "race.txt"
-    with pytest.raises(ValueError, match="already exists"):
+    with pytest.raises(ValueError, match="file exists"):
         with atomic_path(dest) as tmp:
             tmp.write_text("mine")
             dest.write_text("theirs")
@@ -323,6 +323,10 @@ def _mode(path: Path) -> str:
         return img.mode
 
 
+#: these tests put grey values on both sides of the threshold on purpose
+_GREY_LEVELS = pytest.mark.filterwarnings("ignore:.*mid-grey:UserWarning")
+
+
 def _random_mask(seed: int, shape=(13, 17)) -> np.ndarray:
     m = np.random.default_rng(seed).random(shape) < 0.5
     m[0, 0], m[0, 1] = True, False  # both classes present
@@ -349,6 +353,7 @@ def test_mask_1bit(tmp_path, ext):
 
 
 @pytest.mark.parametrize("ext", ["png", "tif"])
+@_GREY_LEVELS
 def test_mask_grey_8_and_16_bit(tmp_path, ext):
     m = _random_mask(2)
     p8, p16 = tmp_path / f"m8.{ext}", tmp_path / f"m16.{ext}"
@@ -360,6 +365,7 @@ def test_mask_grey_8_and_16_bit(tmp_path, ext):
 
 
 @pytest.mark.parametrize("ext", ["png", "tif"])
+@_GREY_LEVELS
 def test_mask_alpha_wins_over_colour(tmp_path, ext):
     m = _random_mask(5)
     rng = np.random.default_rng(6)
@@ -373,6 +379,7 @@ def test_mask_alpha_wins_over_colour(tmp_path, ext):
     np.testing.assert_array_equal(read_mask(p_rgba), m)
 
 
+@_GREY_LEVELS
 def test_mask_opaque_alpha_falls_back_to_luminance(tmp_path):
     m = _random_mask(8)
     grey = _levels(m, 255, 9).astype(np.uint8)
@@ -396,6 +403,7 @@ def test_mask_rgb_luminance_weights(tmp_path):
         np.testing.assert_array_equal(read_mask(p), expected[None])
 
 
+@_GREY_LEVELS
 def test_mask_16_bit_colour_png(tmp_path):
     m = _random_mask(10)
     v = _levels(m, 65535, 11)
@@ -448,7 +456,7 @@ def test_write_mask_errors(tmp_path):
     with pytest.raises(ValueError, match=r"2D \(H, W\)"):
         write_mask(tmp_path / "m.png", np.ones((3, 3, 3), dtype=bool))
     write_mask(tmp_path / "m.png", m)
-    with pytest.raises(ValueError, match="already exists"):
+    with pytest.raises(ValueError, match="file exists"):
         write_mask(tmp_path / "m.png", ~m)
     write_mask(tmp_path / "m.png", ~m, overwrite=True)
     assert not read_mask(tmp_path / "m.png").any()
