@@ -7,6 +7,7 @@ in one line on stderr and exit status 2; tracebacks are for bugs only.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import re
@@ -34,7 +35,18 @@ ANIMATE_LR = 0.01
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line, exit 2, like every other user mistake
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        self.exit(2, f"{self.prog}: error: {message}; see {self.prog} --help\n")
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows each option's default, except where there is none to show (None, a flag off)
+    or the help text says it already."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.default in (None, False) or "default" in text:
+            return text
+        return super()._get_help_string(action)
 
 
 def _positive_int(text: str) -> int:
@@ -125,6 +137,14 @@ def _options_of(obj) -> dict:
     return {p.name: p.default for p in params if p.default is not inspect.Parameter.empty}
 
 
+@contextlib.contextmanager
+def _checked_target():
+    """Around ``morph``: the command checked its target file already, warning with its name."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="target mask: .*inverted")
+        yield
+
+
 def _load_source(spec: str, normalize: bool):
     from otsil.data import resolve_mesh
     from otsil.mesh import normalize as normalize_mesh
@@ -181,14 +201,16 @@ def cmd_morph(args: argparse.Namespace) -> int:
         )
     view = args.view or "front"
     res = MORPH_RES if args.res is None else args.res
+    out = Path(args.out)
+    roles = [("SOURCE", args.source), ("TARGET", args.target), ("--views", args.views)]
+    roles += _views_masks(args.views) if args.views else []
+    prepare_out_folder(out, args.force, _file_inputs(roles), clear=False)
     strategy = make_strategy(args.strategy)  # a bad name is refused before anything is written
     source = resolve_mesh(args.source)
-    roles = [("SOURCE", args.source), ("TARGET", args.target), ("--views", args.views)]
     if args.views:
         from otsil.multiview import load_views
 
         target, name, camera = load_views(args.views), Path(args.views).stem, None
-        roles += _views_masks(args.views)
         ignored = "each view's mask sets its resolution"
     elif Path(args.target).suffix.lower() in IMAGE_SUFFIXES:
         target = check_target_mask(read_mask(args.target), f"TARGET {args.target}")
@@ -202,7 +224,6 @@ def cmd_morph(args: argparse.Namespace) -> int:
     if ignored and args.res is not None:
         warnings.warn(f"--res {args.res} is ignored: {ignored}", UserWarning, stacklevel=1)
 
-    out = Path(args.out)
     prepare_out_folder(out, args.force, _file_inputs(roles))
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
@@ -231,26 +252,28 @@ def cmd_morph(args: argparse.Namespace) -> int:
 
     best = BestMesh(then=save_snapshot)
     try:
-        result = morph(
-            source,
-            target,
-            camera,
-            strategy=strategy,
-            integrator=args.integrator,
-            iterations=args.iters,
-            resolution=res,
-            normalize=not args.no_normalize,
-            target_iou=args.target_iou,
-            save=args.save_every,
-            callback=best,
-            progress=not args.quiet,
-            combine=args.combine,
-        )
+        with _checked_target():
+            result = morph(
+                source,
+                target,
+                camera,
+                strategy=strategy,
+                integrator=args.integrator,
+                iterations=args.iters,
+                resolution=res,
+                normalize=not args.no_normalize,
+                target_iou=args.target_iou,
+                save=args.save_every,
+                callback=best,
+                progress=not args.quiet,
+                combine=args.combine,
+            )
     except USER_ERRORS:
         if not record.doc["files"]:  # refused before the first step: leave no trace
             (out / "run.json").unlink(missing_ok=True)
             if created:
-                out.rmdir()
+                with contextlib.suppress(OSError):
+                    out.rmdir()
         raise
     label = f"{Path(args.source).stem} -> {name}"
     res_text = "x".join(map(str, result.camera.resolution))
@@ -267,13 +290,16 @@ def cmd_morph(args: argparse.Namespace) -> int:
 
 
 def _views_masks(views_file) -> list[tuple[str, Path]]:
-    """The mask files a views file names, as (role, path) inputs (the file is valid JSON)."""
+    """The mask files a views file names, as (role, path) inputs; none if it cannot be read
+    (:func:`otsil.multiview.load_views` then says why)."""
     import json
 
-    entries = json.loads(Path(views_file).read_text())["views"]
-    return [
-        (f"--views mask {k}", Path(views_file).parent / e["mask"]) for k, e in enumerate(entries)
-    ]
+    try:
+        entries = json.loads(Path(views_file).read_text())["views"]
+        folder = Path(views_file).parent
+        return [(f"--views mask {k}", folder / e["mask"]) for k, e in enumerate(entries)]
+    except (TypeError, ValueError, OSError, KeyError, UnicodeDecodeError):
+        return []
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -392,6 +418,15 @@ def cmd_animate(args: argparse.Namespace) -> int:
     )
     from otsil.strategies import Pixels, make_strategy
 
+    out = Path(args.out)
+    frame = re.compile(r"frames/frame_\d{4,}\.png")
+    names = ("final.obj", "best.obj", "history.csv", "history.json", "animation.gif", "run.json")
+
+    def writes(name: str) -> bool:
+        return name in names or frame.fullmatch(name) is not None
+
+    roles = [("MESH", args.mesh), ("EDITED", args.edited)]
+    prepare_out_folder(out, args.force, _file_inputs(roles), writes=writes, clear=False)
     target = check_target_mask(read_mask(args.edited), f"EDITED {args.edited}")
     h, w = target.shape
     n_frames = args.iters // args.save_every + 2
@@ -402,20 +437,12 @@ def cmd_animate(args: argparse.Namespace) -> int:
     if args.pixel_res is not None:
         _check_size(args.pixel_res, "--pixel-res")
     _check_size(max(w, h), f"EDITED {args.edited}: side", MORPH_BYTES_PER_PIXEL)
-    out = Path(args.out)
-    frame = re.compile(r"frames/frame_\d{4,}\.png")
-    names = ("final.obj", "best.obj", "history.csv", "history.json", "animation.gif", "run.json")
-
-    def writes(name: str) -> bool:
-        return name in names or frame.fullmatch(name) is not None
-
-    roles = [("MESH", args.mesh), ("EDITED", args.edited)]
-    prepare_out_folder(out, args.force, _file_inputs(roles), writes=writes)
     source = _load_source(args.mesh, not args.no_normalize)
     # refuse a bad name before anything is written; --pixel-res goes to every pixel strategy
     pixels = isinstance(make_strategy(args.strategy), Pixels)
     strategy_options = {"resolution": args.pixel_res} if pixels else None
     strategy = make_strategy(args.strategy, **(strategy_options or {}))  # for the record
+    prepare_out_folder(out, args.force, _file_inputs(roles), writes=writes)
     (out / "frames").mkdir(parents=True, exist_ok=True)
     camera = Camera.default((w, h), view=args.view)
     lr = args.lr if args.lr is not None or args.integrator != "largesteps" else ANIMATE_LR
@@ -448,20 +475,21 @@ def cmd_animate(args: argparse.Namespace) -> int:
 
     write_frame(0, source)
     best = BestMesh(then=lambda rec, mesh: write_frame(rec.iteration, mesh))
-    result = morph(
-        source,
-        target,
-        camera,
-        strategy=args.strategy,
-        integrator=args.integrator,
-        iterations=args.iters,
-        normalize=False,
-        save=args.save_every,
-        integrator_options=None if lr is None else {"lr": lr},
-        strategy_options=strategy_options,
-        callback=best,
-        progress=not args.quiet,
-    )
+    with _checked_target():
+        result = morph(
+            source,
+            target,
+            camera,
+            strategy=args.strategy,
+            integrator=args.integrator,
+            iterations=args.iters,
+            normalize=False,
+            save=args.save_every,
+            integrator_options=None if lr is None else {"lr": lr},
+            strategy_options=strategy_options,
+            callback=best,
+            progress=not args.quiet,
+        )
     save_mesh(result.mesh, out / "final.obj", overwrite=True)
     record.wrote(out / "final.obj")
     best_it, best_mesh = best.of(result)
@@ -502,7 +530,7 @@ def build_parser() -> argparse.ArgumentParser:
     from otsil.limits import MAX_SIDE, MIN_SIDE
     from otsil.multiview import COMBINE_RULES
 
-    common = dict(formatter_class=argparse.ArgumentDefaultsHelpFormatter, allow_abbrev=False)
+    common = dict(formatter_class=_HelpFormatter, allow_abbrev=False)
     size = _positive_int  # limits and memory are checked by each command, saying what it needs
     sizes = f"{MIN_SIDE} to {MAX_SIDE}"
     parser = _Parser(

@@ -556,10 +556,12 @@ def _open_image(p: Path):
                 fmt = img.format
                 img = ImageOps.exif_transpose(img)  # the orientation viewers show
                 return img, fmt
-    except Image.DecompressionBombError:  # not an OSError; raised before the size is known
+    except Image.DecompressionBombError as err:  # not an OSError; Pillow's own, larger limit
+        found = re.search(r"\((\d+) pixels\)", str(err))
+        size = f"{int(found.group(1)):,} pixels" if found else "too many pixels"
         raise TooLargeError(
-            f"mask {p} has more than {Image.MAX_IMAGE_PIXELS * 2:,} pixels, far above the limit "
-            f"of {MAX_SIDE} a side; save it at most {MAX_SIDE} pixels a side"
+            f"mask {p} has {size}, far above the limit of {MAX_SIDE} pixels a side; save it "
+            f"at most {MAX_SIDE} pixels a side"
         ) from None
     except UnidentifiedImageError:
         raise ValueError(f"{p} is not an image Pillow can read; give a PNG, JPEG or TIFF") from None

@@ -75,7 +75,7 @@ def check_side(width: int, height: int, what: str, fix: str, minimum: int = MIN_
         need = BASE_BYTES + MORPH_BYTES_PER_PIXEL * width * height
         raise TooLargeError(
             f"{what} is {width}x{height} pixels, above the limit of {MAX_SIDE} a side "
-            f"(a morph at that size would need about {format_bytes(need)} of memory); {fix}"
+            f"(a morph at that size needs about {format_bytes(need)} of memory); {fix}"
         )
 
 

@@ -359,6 +359,10 @@ def _save_rule(save) -> Callable[[int], bool]:
 
 
 def _progress(total: int, enabled: bool):
+    if not enabled:  # tqdm.auto would pick the notebook bar, which warns without ipywidgets
+        from tqdm import tqdm
+
+        return tqdm(total=total, disable=True)
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, disable=not enabled, unit="it", dynamic_ncols=True, leave=False)
+    return tqdm(total=total, unit="it", dynamic_ncols=True, leave=False)

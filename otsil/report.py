@@ -216,6 +216,7 @@ def prepare_out_folder(
     force: bool,
     inputs: Iterable[tuple[str, Path]] = (),
     writes: Callable[[str], bool] = morph_writes,
+    clear: bool = True,
 ) -> None:
     """Check an output folder before a run and, with ``force``, remove the previous run's files.
 
@@ -225,14 +226,16 @@ def prepare_out_folder(
     input (``(role, path)`` pairs) inside the folder that this run would
     overwrite (``writes(name)``) or that the previous run wrote. With
     ``force`` it then deletes the files the previous run's ``run.json``
-    lists and the leftover temporary files, and nothing else.
+    lists, and in any case the leftover temporary files; nothing else.
+    ``clear=False`` only checks (call it before validating the inputs, so a
+    refused run removes nothing).
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: file exists and is not a folder; give a folder name")
     if not out.is_dir():
         return
-    entries = [p for p in out.iterdir() if not is_partial(p)]
+    entries = [p for p in out.iterdir() if not is_partial(p)]  # leftovers of killed writes
     if entries and not force:
         raise ValueError(
             f"output folder {out} exists and is not empty; pass --force to replace its "
@@ -250,7 +253,9 @@ def prepare_out_folder(
                 f"{role} {path} lies in the output folder {out} and would be overwritten, even "
                 "with --force; copy it out of the folder or pick another --out"
             )
-    for p in [*previous, *(q for q in out.rglob(".*") if is_partial(q))]:
+    if not clear:
+        return
+    for p in [*(previous if force else []), *(q for q in out.rglob(".*") if is_partial(q))]:
         with contextlib.suppress(FileNotFoundError):
             p.unlink()
     for d in sorted({p.parent for p in previous}, key=lambda q: -len(q.parts)):
@@ -288,16 +293,17 @@ class BestMesh:
 
 def stop_reason(result: MorphResult, terminated: bool = False) -> str:
     """Why a run ended, in words (the command line's last line)."""
-    last = result.history[-1].iteration
+    n = result.history[-1].iteration
+    its = f"{n} iteration" + ("" if n == 1 else "s")
     reasons = {
-        "iterations": f"reached {last} iterations",
-        "target_iou": f"reached the target IoU after {last} iterations",
-        "stalled": f"the IoU stopped improving; {last} iterations",
-        "callback": f"the callback asked to stop after {last} iterations",
+        "iterations": f"reached {its}",
+        "target_iou": f"reached the target IoU after {its}",
+        "stalled": f"the IoU stopped improving, after {its}",
+        "callback": f"the callback asked to stop after {its}",
         "interrupted": (
-            f"terminated (SIGTERM) after {last} iterations"
+            f"terminated (SIGTERM) after {its}"
             if terminated
-            else f"interrupted (Ctrl-C) after {last} iterations"
+            else f"interrupted (Ctrl-C) after {its}"
         ),
     }
     return reasons.get(result.stopped, result.message or result.stopped)
