@@ -72,24 +72,23 @@ def _int_in(low: int, high: int) -> Callable[[str], int]:
     return parse
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
+def _float_above(low: float, high: float, what: str) -> Callable[[str], float]:
+    """Parser of a finite number in (low, high]."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and low < value <= high):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return value
+
+    return parse
 
 
-def _fraction(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0 < value <= 1:
-        raise argparse.ArgumentTypeError(f"expected an IoU in (0, 1], got {text!r}")
-    return value
+_positive_float = _float_above(0.0, math.inf, "a positive number")
+_fraction = _float_above(0.0, 1.0, "an IoU in (0, 1]")
 
 
 def _check_size(side: int, option: str, bytes_per_pixel: int | None = None, extra: float = 0):

@@ -20,7 +20,6 @@ credit; Suzanne (Blender) and Spot (Keenan Crane, CC0) are free.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -29,6 +28,7 @@ from typing import NamedTuple
 
 from otsil import shapes
 from otsil.io import load_mesh
+from otsil.io import sha256 as _sha256
 from otsil.mesh import Mesh
 
 __all__ = ["ENV_VAR", "MODELS", "BUILTINS", "Model", "names", "path", "load", "resolve_mesh"]
@@ -107,14 +107,6 @@ def names() -> list[str]:
     ['sphere', 'torus', 'box']
     """
     return [*BUILTINS, *MODELS]
-
-
-def _sha256(file: Path) -> str:
-    digest = hashlib.sha256()
-    with open(file, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _cache_dir() -> Path:

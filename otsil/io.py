@@ -27,6 +27,7 @@ __all__ = [
     "MESH_FORMATS",
     "atomic_path",
     "is_partial",
+    "sha256",
     "load_mesh",
     "save_mesh",
     "read_mask",
@@ -177,6 +178,17 @@ def is_partial(path: str | os.PathLike) -> bool:
 
 
 _PARTIAL = re.compile(r"\..+\.[0-9a-f]{12}\.part(\.[^.]*)?")
+
+
+def sha256(path: str | os.PathLike) -> str:
+    """SHA-256 of a file's bytes, as hex (read in 1 MiB blocks)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 # --------------------------------------------------------------------------- meshes

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import hashlib
 import json
 import os
 import platform
@@ -23,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from otsil.io import atomic_path, is_partial, save_mesh
+from otsil.io import atomic_path, is_partial, save_mesh, sha256
 from otsil.mesh import Mesh
 from otsil.morph import MorphResult
 from otsil.render import overlay_outline, shade
@@ -76,14 +75,6 @@ def morph_writes(name: str) -> bool:
 # --------------------------------------------------------------------------- run records
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def describe_input(role: str, spec) -> dict:
     """A run record's entry for one input: a registry name, or a file with its SHA-256."""
     from otsil.data import BUILTINS, MODELS
@@ -93,10 +84,10 @@ def describe_input(role: str, spec) -> dict:
         return {"role": role, "name": spec, "kind": "built-in shape"}
     if isinstance(spec, str) and spec in MODELS:
         file = model_path(spec)
-        return {"role": role, "name": spec, "path": str(file), "sha256": _sha256(file)}
+        return {"role": role, "name": spec, "path": str(file), "sha256": sha256(file)}
     if isinstance(spec, str | os.PathLike) and Path(spec).is_file():
         file = Path(spec).resolve()
-        return {"role": role, "path": str(file), "sha256": _sha256(file)}
+        return {"role": role, "path": str(file), "sha256": sha256(file)}
     return {"role": role, "kind": type(spec).__name__}
 
 
