@@ -266,6 +266,7 @@ def cmd_morph(args: argparse.Namespace) -> int:
                 callback=best,
                 progress=not args.quiet,
                 combine=args.combine,
+                dump=args.dump,
             )
     except USER_ERRORS:
         if not record.doc["files"]:  # refused before the first step: leave no trace
@@ -528,6 +529,7 @@ def build_parser() -> argparse.ArgumentParser:
     from otsil.integrators import INTEGRATORS
     from otsil.limits import MAX_SIDE, MIN_SIDE
     from otsil.multiview import COMBINE_RULES
+    from otsil.strategies import STRATEGIES, strategy_help  # the registry names every choice
 
     common = dict(formatter_class=_HelpFormatter, allow_abbrev=False)
     size = _positive_int  # limits and memory are checked by each command, saying what it needs
@@ -574,8 +576,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--strategy",
         default="centroids",
-        help="centroids, vertices, pixels (W2, otsil's), pixels-w1 (W1, the paper's) "
-        "or diffrast (the rasterizer baseline)",
+        choices=sorted(STRATEGIES),
+        metavar="NAME",
+        help=strategy_help("centroids"),
     )
     p.add_argument(
         "--integrator", default="largesteps", choices=sorted(INTEGRATORS), help="integrator"
@@ -599,6 +602,9 @@ def build_parser() -> argparse.ArgumentParser:
         "run.json) are removed first",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--dump", metavar="DIR", help="write one .npz per iteration into DIR (oracle dumps)"
+    )
     p.set_defaults(run=cmd_morph)
 
     from otsil.experiments import EXPERIMENTS
@@ -650,8 +656,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--strategy",
         default="pixels-w1",
-        help="pixels-w1 (the paper's W1, which moves only the mass that has to move: "
-        "4x less drift outside an arm edit than W2), pixels (W2), vertices, centroids",
+        choices=sorted(STRATEGIES),
+        metavar="NAME",
+        help=strategy_help("pixels-w1") + " (pixels-w1 moves only the mass that has to move: "
+        "4x less drift outside an arm edit than W2)",
     )
     p.add_argument(
         "--integrator", default="largesteps", choices=sorted(INTEGRATORS), help="integrator"

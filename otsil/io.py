@@ -435,7 +435,7 @@ def _check_complete(p: Path, ext: str, ply_header, n_vertices: int, n_faces: int
     elif ext == "ply" and ply_header is not None:
         found = {name: count for name, count, _ in ply_header[1]}
         counts = (found.get("vertex"), found.get("face"))
-    if counts is None:
+    if counts is None or not counts[1]:  # no faces announced: a point cloud, said below
         return
     want_v, want_f = counts
     if (want_v is not None and n_vertices < want_v) or (want_f is not None and n_faces < want_f):

@@ -301,6 +301,7 @@ def stop_reason(result: MorphResult, terminated: bool = False) -> str:
 
 
 def snapshot_name(iteration: int) -> str:
+    """File name of the mesh saved at ``iteration`` (``mesh_0010.obj``)."""
     return f"mesh_{iteration:04d}.obj"
 
 

@@ -113,7 +113,7 @@ REFUSED = [
     (M + ["disc.png", "--vi", "left", *Q], ["unrecognized arguments: --vi", "--help"]),
     (M + ["disc.png", "--combine", "max", *Q], ["invalid choice: 'max'", "choose from"]),
     (M + ["disc.png", "--integrator", "sgd", *Q], ["invalid choice: 'sgd'", "choose from"]),
-    (M + ["disc.png", "--strategy", "voxels", *Q], ["unknown strategy", "voxels"]),
+    (M + ["disc.png", "--strategy", "voxels", *Q], ["invalid choice: 'voxels'", "choose from"]),
     (M + ["disc.png", "--iters", "-3", "--out", "{out}"], ["--iters", "positive integer"]),
     (M + ["disc.png", "--iters", "0", "--out", "{out}"], ["--iters", "positive integer"]),
     (M + ["disc.png", "--iters", "lots", "--out", "{out}"], ["--iters", "'lots'"]),

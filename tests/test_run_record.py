@@ -130,7 +130,7 @@ def test_version_and_help_show_defaults_and_choices(capsys):
     code, out, _ = run(capsys, "morph", "--help")
     assert code == 0
     text = " ".join(out.split())
-    for shown in ["(default: 100)", "(default: centroids)", "(default: largesteps)",
+    for shown in ["(default: 100)", "(default: 10)", "(default: largesteps)",
                   "{adam,gd,largesteps}", "{rim,facing,mean}",
                   "{front,back,left,right,top,bottom}", "(default: 1024;"]:  # fmt: skip
         assert shown in text, shown
