@@ -17,6 +17,8 @@ from typing import Literal
 
 import numpy as np
 
+from otsil.errors import BehindCameraError
+
 __all__ = ["Camera", "backproject", "backprojection_matrices", "LIFT_MODES", "DEFAULT_LIFT"]
 
 LIFT_MODES = ("pinv", "transpose")
@@ -223,7 +225,7 @@ class Camera:
     def _check_depth(self, z: np.ndarray) -> None:
         if not self.orthographic and z.size and z.min() <= self.near:
             n = int(np.count_nonzero(z <= self.near))
-            raise ValueError(
+            raise BehindCameraError(
                 f"{n} points lie at or behind the camera (depth <= {self.near:g}); "
                 "move the camera back or normalise the mesh"
             )
@@ -240,8 +242,8 @@ class Camera:
 
         Raises
         ------
-        ValueError
-            If a point lies at or behind a perspective camera.
+        BehindCameraError
+            (a ``ValueError``) If a point lies at or behind a perspective camera.
         """
         pc = self.to_camera(points)
         z = pc[:, 2]

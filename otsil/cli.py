@@ -138,9 +138,11 @@ def _options_of(obj) -> dict:
 
 @contextlib.contextmanager
 def _checked_target():
-    """Around ``morph``: the command checked its target file already, warning with its name."""
+    """Around ``morph``: the command checked its target file already, warning with its name,
+    and says itself how a run that diverged ended."""
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="target mask: .*inverted")
+        warnings.filterwarnings("ignore", message=".*keeping the last good mesh")
         yield
 
 
@@ -226,11 +228,12 @@ def cmd_morph(args: argparse.Namespace) -> int:
     prepare_out_folder(out, args.force, _file_inputs(roles))
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
+    lr_option = {} if args.lr is None else {"lr": args.lr}
     settings = {
         "strategy": {"name": args.strategy, "options": _options_of(strategy)},
         "integrator": {
             "name": args.integrator,
-            "options": _options_of(INTEGRATORS[args.integrator]),
+            "options": {**_options_of(INTEGRATORS[args.integrator]), **lr_option},
         },
         "resolution": list(camera.resolution) if camera is not None else None,
         "view": None if args.views else view,
@@ -258,6 +261,7 @@ def cmd_morph(args: argparse.Namespace) -> int:
                 camera,
                 strategy=strategy,
                 integrator=args.integrator,
+                integrator_options=lr_option or None,
                 iterations=args.iters,
                 resolution=res,
                 normalize=not args.no_normalize,
@@ -275,6 +279,9 @@ def cmd_morph(args: argparse.Namespace) -> int:
                 with contextlib.suppress(OSError):
                     out.rmdir()
         raise
+    except Exception as err:  # a bug: save the finished work, then let it show
+        _save_finished(best, out, record, err)
+        raise
     label = f"{Path(args.source).stem} -> {name}"
     res_text = "x".join(map(str, result.camera.resolution))
     subtitle = f"{args.strategy} strategy, {args.integrator}, {res_text}"
@@ -286,7 +293,25 @@ def cmd_morph(args: argparse.Namespace) -> int:
         f"{max(result.iou):.4f} at iteration {best_it}); outputs in {out}"
     )
     print(f"stopped: {stop_reason(result, terminated=bool(args.terminated))}")
-    return _exit_status(result)
+    return _exit_status(result, out)
+
+
+def _save_finished(best, out: Path, record, err: BaseException) -> None:
+    """After an unexpected error: the last and the best mesh the run reached, and its record."""
+    from otsil.io import save_mesh
+
+    if best.last is not None:
+        save_mesh(best.last[1], out / "final.obj", overwrite=True)
+        save_mesh(best.mesh, out / "best.obj", overwrite=True)
+        record.wrote(out / "final.obj")
+        record.wrote(out / "best.obj")
+    record.finish(
+        status="crashed",
+        message=f"{type(err).__name__}: {err}",
+        iterations=None if best.last is None else best.last[0],
+        best_iou=None if best.last is None else best.iou,
+        best_iteration=best.iteration,
+    )
 
 
 def _views_masks(views_file) -> list[tuple[str, Path]]:
@@ -512,7 +537,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
         f"animation.gif in {out}"
     )
     print(f"stopped: {stop_reason(result, terminated=bool(args.terminated))}")
-    return _exit_status(result)
+    return _exit_status(result, out)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -582,6 +607,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--integrator", default="largesteps", choices=sorted(INTEGRATORS), help="integrator"
+    )
+    p.add_argument(
+        "--lr",
+        type=_positive_float,
+        default=None,
+        help="the integrator's step size (default: its own; lower it if a run diverges)",
     )
     p.add_argument("--iters", type=_positive_int, default=100, help="maximum iterations")
     p.add_argument(
@@ -753,10 +784,17 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     print(f"otsil: warning: {' '.join(str(message).split())}", file=sys.stderr)
 
 
-def _exit_status(result) -> int:
-    """0, or 1 after a NaN (the last good mesh is saved), or 130 after Ctrl-C."""
-    if result.stopped == "nan":
-        print(f"otsil: error: {result.message}; the last good mesh is saved", file=sys.stderr)
+def _exit_status(result, out: Path | None = None) -> int:
+    """0; 1 after a diverged or failed step (the outputs are written by then); 130 after Ctrl-C."""
+    if result.stopped in ("diverged", "error"):
+        where = "" if out is None else f" in {out}"
+        what = result.message.replace("the integrator's lr", "--lr")
+        print(
+            f"otsil: error: {what}; the last "
+            f"good mesh (iteration {result.history[-1].iteration}) and the history are saved"
+            f"{where}",
+            file=sys.stderr,
+        )
         return 1
     return 130 if result.stopped == "interrupted" else 0
 

@@ -20,6 +20,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from otsil.camera import Camera
+from otsil.errors import BehindCameraError, DivergedError, IterationError, solver_failures
 from otsil.mesh import Mesh
 from otsil.mesh import normalize as normalize_mesh
 
@@ -95,7 +96,11 @@ class MorphResult:
         The (first view's) camera at the evaluation resolution.
     stopped : str
         Why the run ended: ``"iterations"``, ``"target_iou"``, ``"stalled"``,
-        ``"interrupted"``, ``"callback"`` or ``"nan"``.
+        ``"interrupted"``, ``"callback"``, ``"diverged"`` (non-finite vertices,
+        or their bounding box grown :data:`DIVERGED` times) or ``"error"`` (an
+        :class:`otsil.errors.IterationError`: vertices thrown behind the
+        camera, a solver failure). After the last two, ``mesh`` is the last
+        good mesh and ``message`` says what happened.
     message : str
     views : tuple of View
     faces : dict[int, ndarray]
@@ -441,6 +446,7 @@ def morph(
     history = [IterationRecord(0, float(np.mean(scores)), np.nan, 0, n_t, {}, scores)]
     snapshots, faces, warm = {0: mesh.vertices}, {0: mesh.faces}, [None] * len(views)
     stopped, message = "iterations", ""
+    extent = _extent(mesh.vertices)  # divergence: the bounding box growing DIVERGED times
     bar = _progress(stop.iterations, progress)
     try:
         for it in range(1, stop.iterations + 1):
@@ -449,18 +455,19 @@ def morph(
                 mesh, warm, topology = new, [None] * len(views), mask_topology(new.faces)
                 integ.reset(mesh.vertices, mesh.faces)
                 faces[it] = mesh.faces
-            est = estimate(mesh, views, warm)
+            with solver_failures("the velocity estimate"):
+                est = estimate(mesh, views, warm)
             t0 = time.perf_counter()
-            x = integ.step(est.velocity) if np.all(np.isfinite(est.velocity)) else est.velocity
+            with solver_failures("the integrator's step"):
+                x = integ.step(est.velocity) if np.all(np.isfinite(est.velocity)) else est.velocity
             t1 = time.perf_counter()
             if dump_dir is not None:
                 dump_iteration(dump_dir / f"iteration_{it:04d}.npz", mesh, est, x, integ)
-            if not np.all(np.isfinite(x)):
-                stopped, message = "nan", f"NaN or infinite velocity at iteration {it}"
-                break
+            _check_diverged(x, extent)
             t2 = time.perf_counter()
-            mesh, warm = mesh.with_vertices(x), est.warm_starts
-            scores = _scores(mesh, views, topology)
+            moved = mesh.with_vertices(x)
+            scores = _scores(moved, views, topology)  # may find vertices behind a camera
+            mesh, warm = moved, est.warm_starts
             secs = {**est.seconds, "integrate": t1 - t0, "evaluate": time.perf_counter() - t2}
             rec = IterationRecord(it, float(np.mean(scores)), *est.totals(), secs, scores)
             history.append(rec)
@@ -474,15 +481,43 @@ def morph(
                 break
     except KeyboardInterrupt:
         stopped, message = "interrupted", f"interrupted after iteration {history[-1].iteration}"
+    except IterationError as err:  # the last good mesh and the history stay
+        stopped = "diverged" if isinstance(err, DivergedError) else "error"
+        # mid-run, vertices behind the camera come from the step, not from the camera's place
+        what = str(err).split(";")[0] if isinstance(err, BehindCameraError) else str(err)
+        message = (
+            f"iteration {history[-1].iteration + 1}: {what}; the step size is probably too "
+            "large: lower the integrator's lr"
+        )
     finally:
         bar.close()
-    if stopped == "nan":
+    if stopped in ("diverged", "error"):
         warnings.warn(message + "; keeping the last good mesh", RuntimeWarning, stacklevel=2)
     snapshots[history[-1].iteration] = mesh.vertices
     first = views[0]
     return MorphResult(
         mesh, snapshots, history, first.mask, first.camera, stopped, message, tuple(views), faces
     )
+
+
+#: A run has diverged when its vertices' bounding box is this many times the start's.
+DIVERGED = 1000.0
+
+
+def _extent(vertices: np.ndarray) -> float:
+    return float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
+
+
+def _check_diverged(x: np.ndarray, extent: float) -> None:
+    """Raise :class:`DivergedError` for non-finite positions or a box grown ``DIVERGED`` times."""
+    if not np.all(np.isfinite(x)):
+        raise DivergedError("the step gave NaN or infinite vertex positions")
+    grown = _extent(x)
+    if grown > DIVERGED * extent:
+        raise DivergedError(
+            f"the vertices' bounding box grew {grown / extent:.3g} times its start's size "
+            f"(more than {DIVERGED:g})"
+        )
 
 
 def dump_iteration(path: str | Path, mesh: Mesh, estimate: StepEstimate, new_vertices, integrator):

@@ -256,14 +256,20 @@ def prepare_out_folder(
 
 
 class BestMesh:
-    """Callback that keeps the best iteration's mesh (``morph(callback=...)``, chained)."""
+    """Callback that keeps the best iteration's mesh (``morph(callback=...)``, chained).
+
+    It also keeps the last mesh it saw (``last``), so a run that raised can
+    still save its finished work.
+    """
 
     def __init__(self, then: Callable | None = None):
         self.then, self.iteration, self.iou, self.mesh = then, None, -np.inf, None
+        self.last: tuple[int, Mesh] | None = None
 
     def __call__(self, record, mesh: Mesh):
         if record.iou > self.iou:
             self.iteration, self.iou, self.mesh = record.iteration, record.iou, mesh
+        self.last = (record.iteration, mesh)
         return None if self.then is None else self.then(record, mesh)
 
     def of(self, result: MorphResult) -> tuple[int, Mesh]:
@@ -297,6 +303,8 @@ def stop_reason(result: MorphResult, terminated: bool = False) -> str:
             else f"interrupted (Ctrl-C) after {its}"
         ),
     }
+    reasons["diverged"] = f"diverged after {its} ({result.message})"
+    reasons["error"] = f"failed after {its} ({result.message})"
     return reasons.get(result.stopped, result.message or result.stopped)
 
 
@@ -463,7 +471,9 @@ def write_gif(
     ]
     durations = [1000 / fps] * (len(frames) - 1) + [1000 * hold]
     with atomic_path(path, overwrite=True) as tmp:
-        iio.imwrite(tmp, frames, extension=".gif", duration=durations, loop=0)
+        # one frame: a still GIF, whose writer takes one duration
+        duration = durations if len(frames) > 1 else durations[0]
+        iio.imwrite(tmp, frames, extension=".gif", duration=duration, loop=0)
     return path
 
 
