@@ -123,7 +123,7 @@ def test_nan_stops_the_run_and_keeps_the_last_good_mesh():
     object.__setattr__(strat, "calls", [])
     with pytest.warns(RuntimeWarning, match="iteration 3"):
         r = morph(shapes.sphere(2), ellipse_mask(), strategy=strat, iterations=10)
-    assert r.stopped == "nan" and len(r.history) == 3
+    assert r.stopped == "diverged" and len(r.history) == 3
     assert np.all(np.isfinite(r.mesh.vertices))
     np.testing.assert_array_equal(r.mesh.vertices, r.mesh_at(2).vertices)
 
