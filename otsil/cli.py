@@ -588,6 +588,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     )
 
 
+def _add_lr(p: argparse.ArgumentParser, text: str) -> None:
+    p.add_argument("--lr", type=_positive_float, default=None, help=text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from otsil import __version__
     from otsil.edit import WARP_METHODS
@@ -648,12 +652,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--integrator", default="largesteps", choices=sorted(INTEGRATORS), help="integrator"
     )
-    p.add_argument(
-        "--lr",
-        type=_positive_float,
-        default=None,
-        help="the integrator's step size (default: its own; lower it if a run diverges)",
-    )
+    _add_lr(p, "the integrator's step size (default: its own; lower it if a run diverges)")
     p.add_argument("--iters", type=_positive_int, default=100, help="maximum iterations")
     p.add_argument(
         "--res",
@@ -779,12 +778,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--integrator", default="largesteps", choices=sorted(INTEGRATORS), help="integrator"
     )
-    p.add_argument(
-        "--lr",
-        type=_positive_float,
-        default=None,
-        help=f"step size (default: {ANIMATE_LR} for largesteps, the integrator's own otherwise)",
-    )
+    _add_lr(p, f"step size (default: {ANIMATE_LR} for largesteps, the integrator's own otherwise)")
     p.add_argument(
         "--view",
         default="front",
