@@ -513,7 +513,7 @@ def _check_diverged(x: np.ndarray, extent: float) -> None:
     if not np.all(np.isfinite(x)):
         raise DivergedError("the step gave NaN or infinite vertex positions")
     grown = _extent(x)
-    if grown > DIVERGED * extent:
+    if extent > 0 and grown > DIVERGED * extent:  # (a start with no extent cannot grow by a factor)
         raise DivergedError(
             f"the vertices' bounding box grew {grown / extent:.3g} times its start's size "
             f"(more than {DIVERGED:g})"
