@@ -146,6 +146,7 @@ def prepare_target(target, camera: Camera | None, resolution, normalize: bool):
     mask array or image file is used as it is, its size setting the resolution.
     """
     from otsil.data import resolve_mesh
+    from otsil.interop import is_pil_image, mask_from_image
     from otsil.io import read_mask
     from otsil.limits import check_side
     from otsil.metrics import check_target_mask
@@ -153,6 +154,8 @@ def prepare_target(target, camera: Camera | None, resolution, normalize: bool):
 
     if _is_image(target):
         target = read_mask(target)
+    elif is_pil_image(target):
+        target = mask_from_image(target)
     if isinstance(target, np.ndarray):
         mask = check_target_mask(target, "target mask", camera)  # its size is the camera's
         camera = Camera.default(mask.shape[::-1]) if camera is None else camera
