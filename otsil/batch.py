@@ -334,8 +334,9 @@ def run_job(job: Job, out: str | Path) -> dict[str, Any]:
         paths = write_outputs(result, folder, label=label)
         outputs = {role: p.name for role, p in paths.items()}
         iou = result.iou
+        failed = result.stopped in ("diverged", "error")  # the step failed; outputs are kept
         record.update(
-            status="failed" if result.stopped == "nan" else "done",
+            status="failed" if failed else "done",
             start_iou=float(iou[0]),
             final_iou=float(iou[-1]),
             best_iou=float(iou.max()),
@@ -343,7 +344,7 @@ def run_job(job: Job, out: str | Path) -> dict[str, Any]:
             seconds=wall,
             cpu_seconds=cpu,
             stopped=result.stopped,
-            error=result.message if result.stopped == "nan" else "",
+            error=result.message if failed else "",
         )
     except Exception as err:  # recorded, so that the other jobs go on
         record.update(
