@@ -86,3 +86,44 @@ def test_announces_compiling_only_when_a_kernel_has_no_cache_entry(tmp_path):
     assert line.count("\n") == 1 and "about 10 s" in line and str(tmp_path) in line
     # a numba whose cache layout differs: say nothing rather than fail
     assert _numba_cache.uncached_folder([object()]) is None
+
+
+def test_the_first_transport_runs_as_a_user_who_can_write_neither_package_nor_home():
+    """The real case behind the fallback: numba's ``cache=True`` fails with "no locator
+    available" when neither the package's ``__pycache__`` nor the user's home is
+    writable. As root every folder is writable, so this switches to ``nobody``."""
+    import os
+
+    if not hasattr(os, "geteuid") or os.geteuid() != 0:
+        pytest.skip("switching to an unprivileged user needs root (CI runs as root)")
+    import pwd
+
+    try:
+        nobody = pwd.getpwnam("nobody")
+    except KeyError:
+        pytest.skip("no 'nobody' user on this machine")
+    ids = dict(user=nobody.pw_uid, group=nobody.pw_gid, extra_groups=[])
+    try:
+        probe = subprocess.run(
+            [sys.executable, "-c", "import otsil"], capture_output=True, cwd="/", **ids
+        )
+    except PermissionError:
+        probe = None
+    if probe is None or probe.returncode != 0:
+        pytest.skip(f"'nobody' cannot run {sys.executable} with otsil importable here")
+    package = Path(__file__).resolve().parents[1] / "otsil" / "ot"
+    check = "import os, sys; sys.exit(os.access(sys.argv[1], os.W_OK))"
+    writable = subprocess.run([sys.executable, "-c", check, str(package)], cwd="/", **ids)
+    if writable.returncode:
+        pytest.skip(f"{package} is writable by 'nobody', so the fallback would not be needed")
+    code = (
+        "import numpy as np, otsil; x = np.random.default_rng(0).uniform(0, 64, (3000, 2)); "
+        "r = otsil.transport(x, None, x + 1.0, None, solver='multiscale'); print(r.cost)"
+    )
+    env = {"HOME": "/nonexistent", "PATH": "/usr/bin:/bin"}
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd="/", **ids
+    )
+    assert proc.returncode == 0, proc.stderr
+    # a translation by (1, 1) costs 2 px²; a blurred plan costs a little more, never less
+    assert 2.0 - 1e-9 <= float(proc.stdout.strip().splitlines()[-1]) < 4.0
