@@ -379,6 +379,8 @@ class Centroids(Strategy):
 PIXEL_PLANS = ("solver", "relay")
 #: Face-averaging rules of the pixel strategy's lift (see :class:`Pixels`).
 PIXEL_AVERAGES = ("all", "moving", "sum")
+#: Which faces a pixel's vector reaches (see :class:`Pixels`).
+PIXEL_FOOTPRINTS = ("centre", "cone")
 
 
 @dataclass(frozen=True, eq=False)
@@ -391,7 +393,9 @@ class _PixelFragments:
     scale: np.ndarray  # transport pixels per rendering pixel, (sx, sy)
     sample: np.ndarray  # (K,) sample of each fragment
     face: np.ndarray  # (K,) face of each fragment
-    blocks: np.ndarray  # (K, 3, 2) backprojection at the fragment's point
+    blocks: np.ndarray  # (K, 3, 2) backprojection at each fragment's point ("centre"),
+    # or (V, 3, 2) at each vertex ("cone", with weight)
+    weight: np.ndarray | None = None  # (K,) overlap area ("cone"); None: 1 each ("centre")
 
 
 @dataclass(frozen=True, eq=False)
@@ -409,7 +413,8 @@ class Pixels(Strategy):
     sample of mass 1/N. After the transport, each pixel's image vector is
     backprojected at every face whose projection contains the pixel's centre
     (front and back alike, at that face's depth there), pooled per face and
-    then per vertex (Eq. 10).
+    then per vertex (Eq. 10); with ``footprint="cone"`` it reaches every face
+    overlapping the pixel's square instead.
 
     The defaults (``p=2, average="sum"``) are otsil's, not the paper's; the
     paper's Eq. 9–10 (W1 and face means) is :class:`PixelsW1`. How the two
@@ -435,6 +440,25 @@ class Pixels(Strategy):
         where the silhouettes overlap): the solver's plan, which keeps the
         shared mass in place (:func:`otsil.w1.common_mass_reduction`), or the
         relay plan (Notes).
+    footprint : {"centre", "cone"}
+        Which faces receive a pixel's vector (𝒱(p; t) of Eq. 10).
+        ``"centre"`` (default): the faces whose projection contains the pixel
+        centre, each with weight 1, each backprojected at its point under the
+        centre — a ray. ``"cone"``: the faces whose projection overlaps the
+        pixel's square footprint, each weighted by the overlap's area in
+        rendering pixels (:func:`otsil.raster.footprint_overlaps`) — the
+        pixel's "visual cone" as the paper words Eq. 10, so this is the
+        paper's reading. Area weights give a face its projected area inside
+        the silhouette as total weight, whatever its size against a pixel;
+        the centre count is that area rounded to whole centres (zero for a
+        face between centres, which ``"centre"`` leaves unmoved), so
+        ``"sum"`` keeps its scale. The cone pools the image vectors per face
+        and per vertex as ``average`` says and backprojects each vertex's
+        mean at the vertex (the paper's single C⁻ᵀ per vertex): a uniform
+        image motion then moves every reached vertex's projection by exactly
+        that motion. The samples (Eq. 9) are the same pixel centres either
+        way. Cost and vertex coverage: ``benchmarks/RESULTS.md``
+        (``bench_cone``), ``docs/results.md``.
     average : {"all", "moving", "sum"}
         How Eq. 10 pools. ``"all"``: each face takes the mean over the pixels
         in its cone, each vertex the mean over its adjacent faces that received
@@ -469,6 +493,7 @@ class Pixels(Strategy):
     p: int = 2
     plan: Literal["solver", "relay"] = "solver"
     average: Literal["all", "moving", "sum"] = "sum"
+    footprint: Literal["centre", "cone"] = "centre"
 
     def __post_init__(self):
         _check_lift(self.lift)
@@ -482,6 +507,8 @@ class Pixels(Strategy):
             )
         if self.average not in PIXEL_AVERAGES:
             raise ValueError(f"average must be one of {PIXEL_AVERAGES}, got {self.average!r}")
+        if self.footprint not in PIXEL_FOOTPRINTS:
+            raise ValueError(f"footprint must be one of {PIXEL_FOOTPRINTS}, got {self.footprint!r}")
 
     def _render_camera(self, camera: Camera) -> Camera:
         if self.resolution is None:
@@ -537,11 +564,16 @@ class Pixels(Strategy):
         return np.asarray(lift @ u.ravel()).reshape(-1, 3), samples
 
     def _fragments(self, mesh: Mesh, camera: Camera) -> _PixelFragments:
-        from otsil.raster import rasterize
+        from otsil.raster import rasterize_screen, screen_input
 
         render_cam = self._render_camera(camera)
-        raster = rasterize(mesh, render_cam, fragments=True)
-        pix = np.flatnonzero(raster.mask.ravel())
+        cone = self.footprint == "cone"
+        uv, z, shape, perspective = screen_input(mesh, render_cam)  # rasterize(), keeping uv
+        raster = rasterize_screen(
+            uv, z, mesh.faces, shape, perspective=perspective, fragments=not cone
+        )
+        mask = raster.mask
+        pix = np.flatnonzero(mask.ravel())
         if pix.size == 0:
             raise ValueError(
                 "the source silhouette is empty (the mesh is outside the view or too small "
@@ -555,16 +587,26 @@ class Pixels(Strategy):
         scale = self._scale(camera, render_cam)
         positions = centre * scale
 
-        frag = raster.fragments
         sample_of_pixel = np.full(render_cam.width * render_cam.height, -1, dtype=np.int64)
         sample_of_pixel[pix] = np.arange(pix.size)
+        if cone:
+            # every (silhouette pixel, face) overlap, weighted by its area; the pooled
+            # image vectors are backprojected once per vertex, at the vertex
+            from otsil.raster import footprint_overlaps
+
+            fp = footprint_overlaps(uv, mesh.faces, shape, pixels=mask)
+            blocks = backprojection_matrices(camera.jacobian(mesh.vertices), self.lift)
+            return _PixelFragments(
+                positions, sample_of_pixel, shape, scale, sample_of_pixel[fp.pixel], fp.face,
+                blocks, fp.area
+            )  # fmt: skip
+        frag = raster.fragments
         s = sample_of_pixel[frag.pixel]
         keep = s >= 0
         s, face, depth = s[keep], frag.face[keep], frag.depth[keep]
         fcentre = np.column_stack([frag.pixel[keep] % w + 0.5, frag.pixel[keep] // w + 0.5])
         points = render_cam.unproject(fcentre, depth)
         blocks = backprojection_matrices(camera.jacobian(points), self.lift)
-        shape = (render_cam.height, render_cam.width)
         return _PixelFragments(positions, sample_of_pixel, shape, scale, s, face, blocks)
 
     @staticmethod
@@ -577,18 +619,38 @@ class Pixels(Strategy):
         pixels.
         """
         s, face, blocks = frags.sample, frags.face, frags.blocks
+        cone = frags.weight is not None  # blocks per vertex, weights per fragment
+        a = frags.weight if cone else np.ones(face.size)
         if active is not None:
             keep = active[s]
-            s, face, blocks = s[keep], face[keep], blocks[keep]
+            s, face, a = s[keep], face[keep], a[keep]
+            blocks = blocks if cone else blocks[keep]
         n_v, n_f, n = mesh.n_vertices, mesh.n_faces, len(frags.positions)
-        count = np.bincount(face, minlength=n_f)
-        weight = np.ones(face.size) if average == "sum" else 1.0 / count[face]
-        to_faces = _sparse_blocks(blocks, face, s, weight, (3 * n_f, 2 * n))
-        # vertex = mean over its covered faces (or all its faces, "sum"): column (f, k) of a
-        # covered face f holds component k of its three corners, weighted by 1 / (that count)
+        # a face's total weight: its pixel count ("centre") or overlap area ("cone")
+        count = np.bincount(face, weights=a, minlength=n_f)
+        weight = a if average == "sum" else a / count[face]
+        # vertex = mean over its covered faces (or all its faces, "sum")
         covered = count > 0
         corners = mesh.faces[covered]
         n_cov = np.bincount((mesh.faces if average == "sum" else corners).ravel(), minlength=n_v)
+        if cone:
+            # pool the image vectors straight into the vertices (V, N), then backproject
+            # once per vertex, at the vertex (not per fragment: J(v) J⁺(v) u = u exactly)
+            vert = mesh.faces[face].ravel()
+            pool = sp.coo_matrix(  # duplicates add up in products: no conversion needed
+                (np.repeat(weight, 3) / n_cov[vert], (vert, np.repeat(s, 3))), shape=(n_v, n)
+            )
+            idx = np.arange(n_v)
+            back = _sparse_blocks(blocks, idx, idx, np.ones(n_v), (3 * n_v, 2 * n_v))
+            return LinearOperator(
+                (3 * n_v, 2 * n),
+                matvec=lambda x: back @ (pool @ np.reshape(x, (n, 2))).ravel(),
+                rmatvec=lambda y: (pool.T @ np.reshape(back.T @ np.ravel(y), (n_v, 2))).ravel(),
+                dtype=np.float64,
+            )
+        to_faces = _sparse_blocks(blocks, face, s, weight, (3 * n_f, 2 * n))
+        # column (f, k) of a covered face f holds component k of its three corners,
+        # weighted by 1 / (the vertex's count)
         indices = np.broadcast_to(
             3 * corners[:, None, :] + np.arange(3)[:, None], (len(corners), 3, 3)
         )
