@@ -137,8 +137,9 @@ class Strategy:
        transported to (default: :meth:`Target.coerce`);
     2. :meth:`sample` — the source distribution S(θ) and its lift 𝔏;
     3. :func:`otsil.transport` from S(θ) to T(I) with exponent ``samples.p``,
-       the options of :meth:`transport_options` (the caller's override them)
-       and the plan when :attr:`needs_plan` is true;
+       the solver and options of :meth:`transport_setup` (by default the
+       caller's solver and :meth:`transport_options`; the caller's options
+       override them) and the plan when :attr:`needs_plan` is true;
     4. :meth:`lift_velocity` — the vertex velocity ``𝔏 u`` from the per-sample
        vectors ``u`` of :func:`image_velocity`.
 
@@ -178,6 +179,13 @@ class Strategy:
         declared = self.TRANSPORT_OPTIONS.get(solver, {})
         return {option: getattr(self, f) for f, option in declared.items() if getattr(self, f)}
 
+    def transport_setup(
+        self, solver: str, samples: Samples, target: Target
+    ) -> tuple[str, dict[str, Any]]:
+        """Hook 3, given the samples: the solver to call for the caller's ``solver``, and
+        this strategy's options for it (default: that solver, :meth:`transport_options`)."""
+        return solver, self.transport_options(solver)
+
     @property
     def needs_plan(self) -> bool:
         """Whether :meth:`lift_velocity` reads the transport plan (default: no, gradients only)."""
@@ -210,6 +218,7 @@ class Strategy:
         t0 = time.perf_counter()
         samples = self.sample(mesh, camera)
         t1 = time.perf_counter()
+        solver, options = self.transport_setup(solver, samples, t)
         result = transport(
             samples.positions,
             samples.masses,
@@ -219,7 +228,7 @@ class Strategy:
             solver=solver,
             warm_start=warm_start,
             return_plan=self.needs_plan,
-            **{**self.transport_options(solver), **transport_options},
+            **{**options, **transport_options},
         )
         t2 = time.perf_counter()
         velocity, samples = self.lift_velocity(mesh, samples, t, result)
@@ -376,11 +385,13 @@ class Centroids(Strategy):
 
 
 #: Plan choices of the pixel strategy (see :class:`Pixels`).
-PIXEL_PLANS = ("solver", "relay")
+PIXEL_PLANS = ("solver", "relay", "entropic")
 #: Face-averaging rules of the pixel strategy's lift (see :class:`Pixels`).
 PIXEL_AVERAGES = ("all", "moving", "sum")
 #: Which faces a pixel's vector reaches (see :class:`Pixels`).
 PIXEL_FOOTPRINTS = ("centre", "cone")
+#: ``Pixels(plan="entropic")`` solves on a dense kernel up to this many entries N·M.
+ENTROPIC_DENSE_ENTRIES = 25_000_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -435,11 +446,19 @@ class Pixels(Strategy):
         Cost exponent. 2: a unique plan and barycentric velocities ŷᵢ − xᵢ
         that shrink as the shapes meet. 1 (the paper's): every pixel outside
         the overlap moves at unit speed, the mean unit direction of its mass.
-    plan : {"solver", "relay"}
-        Which W1 subgradient to lift (p = 1 only; the W1 plan is not unique
-        where the silhouettes overlap): the solver's plan, which keeps the
-        shared mass in place (:func:`otsil.w1.common_mass_reduction`), or the
-        relay plan (Notes).
+    plan : {"solver", "relay", "entropic"}
+        Which W1 plan to lift (p = 1 only; the W1 plan is not unique where
+        the silhouettes overlap): the exact solver's plan, which keeps the
+        shared mass in place (:func:`otsil.w1.common_mass_reduction`), the
+        relay plan (Notes), or ``"entropic"``: the unique plan of the
+        regularised problem ⟨P, C⟩ + ε KL(P | a ⊗ b) (§2.4, Eq. 5, as the
+        paper solves it) with ε = ``blur`` (for p = 1, ε is a length), by
+        Sinkhorn (multiscale beyond a dense kernel's size); the velocity is
+        the gradient of that entropic value.
+    blur : float
+        ``plan="entropic"`` only: the blur ε in rendering pixels (scaled to
+        the transport camera's pixels with the render). The paper gives no
+        ε; the sweep behind the default 1: ``docs/results.md``.
     footprint : {"centre", "cone"}
         Which faces receive a pixel's vector (𝒱(p; t) of Eq. 10).
         ``"centre"`` (default): the faces whose projection contains the pixel
@@ -491,9 +510,10 @@ class Pixels(Strategy):
     lift: str = DEFAULT_LIFT
     resolution: int | tuple[int, int] | None = 256
     p: int = 2
-    plan: Literal["solver", "relay"] = "solver"
+    plan: Literal["solver", "relay", "entropic"] = "solver"
     average: Literal["all", "moving", "sum"] = "sum"
     footprint: Literal["centre", "cone"] = "centre"
+    blur: float = 1.0
 
     def __post_init__(self):
         _check_lift(self.lift)
@@ -505,6 +525,14 @@ class Pixels(Strategy):
             raise ValueError(
                 "plan='relay' chooses among W1 plans; use it with p=1 (PixelsW1, 'pixels-w1')"
             )
+        if self.plan == "entropic" and self.p != 1:
+            raise ValueError(
+                "plan='entropic' is the entropic W1 plan; use it with p=1 (PixelsW1), "
+                "p=2 is entropic already (solver 'auto')"
+            )
+        _check_cell(self.blur, "blur", " of rendering pixels")
+        if self.plan == "entropic" and self.blur == 0:
+            raise ValueError("plan='entropic' needs a positive blur (rendering pixels)")
         if self.average not in PIXEL_AVERAGES:
             raise ValueError(f"average must be one of {PIXEL_AVERAGES}, got {self.average!r}")
         if self.footprint not in PIXEL_FOOTPRINTS:
@@ -546,6 +574,26 @@ class Pixels(Strategy):
     def needs_plan(self) -> bool:
         """The relay plan is built from the solver's plan."""
         return self.plan == "relay"
+
+    def transport_setup(
+        self, solver: str, samples: Samples, target: Target
+    ) -> tuple[str, dict[str, Any]]:
+        """``plan="entropic"``: the entropic solver (dense Sinkhorn while the N × M kernel
+        is at most :data:`ENTROPIC_DENSE_ENTRIES`, else multiscale) for ``solver="auto"``,
+        with the blur in the transport camera's pixels."""
+        if self.plan != "entropic":
+            return super().transport_setup(solver, samples, target)
+        if solver == "auto":
+            dense = samples.n * len(target.points) <= ENTROPIC_DENSE_ENTRIES
+            solver = "sinkhorn" if dense else "multiscale"
+        if solver not in ("sinkhorn", "multiscale"):
+            raise ValueError(
+                f"plan='entropic' needs an entropic solver ('auto', 'sinkhorn' or "
+                f"'multiscale'), got solver={solver!r}"
+            )
+        # the samples' positions are in transport pixels, the blur in rendering pixels
+        scale = float(np.mean(samples.fragments.scale))
+        return solver, {"blur": self.blur * scale}
 
     def lift_velocity(
         self, mesh: Mesh, samples: Samples, target: Target, result
