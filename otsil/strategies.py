@@ -721,6 +721,12 @@ class PixelsW1(Pixels):
     any, so a uniform image motion lifts to that motion. The
     paper-reproduction experiments use it; ``plan="relay"`` needs it (or
     ``p=1``). Results: ``docs/results.md`` (metamorphosis).
+
+    Two readings closer to the paper's words are options, not defaults (the
+    reproductions were run without them): ``footprint="cone"`` gives each
+    pixel's vector to every face overlapping the pixel (Eq. 10's "visual
+    cone"), and ``plan="entropic"`` transports with the regularised plan of
+    §2.4 (Eq. 5) at ``blur`` rendering pixels. ``docs/results.md`` compares them.
     """
 
     name: ClassVar[str] = "pixels-w1"

@@ -53,6 +53,9 @@ def test_marginals_and_gradient_of_the_entropic_value(seed, n, m, blur):
     P = np.asarray(r.plan)
     np.testing.assert_allclose(P.sum(axis=1), a, atol=1e-10)
     np.testing.assert_allclose(P.sum(axis=0), b, atol=1e-10)
+    # the exposed value is OT_ε of the returned plan, entropy term included
+    assert r.entropic_cost == pytest.approx(entropic_value(x, a, y, b, P, blur), rel=1e-12)
+    assert r.entropic_cost > r.cost  # the KL term is positive for a spread plan
     i = seed % n
     h = 1e-5
     fd = np.zeros(2)
@@ -60,10 +63,8 @@ def test_marginals_and_gradient_of_the_entropic_value(seed, n, m, blur):
         xp, xm = x.copy(), x.copy()
         xp[i, c] += h
         xm[i, c] -= h
-        rp, rm = solve(xp, a, y, b, blur), solve(xm, a, y, b, blur)
-        vp = entropic_value(xp, a, y, b, rp.plan, blur)
-        vm = entropic_value(xm, a, y, b, rm.plan, blur)
-        fd[c] = (vp - vm) / (2 * h)
+        fd[c] = (solve(xp, a, y, b, blur).entropic_cost
+                 - solve(xm, a, y, b, blur).entropic_cost) / (2 * h)  # fmt: skip
     np.testing.assert_allclose(r.gradient[i], fd, rtol=1e-5, atol=1e-7)
 
 
@@ -77,8 +78,7 @@ def test_the_kl_term_matters_to_the_gradient():
     xm[i, 0] -= h
     rp, rm = solve(xp, a, y, b, blur), solve(xm, a, y, b, blur)
     fd_cost = (rp.cost - rm.cost) / (2 * h)
-    fd_value = (entropic_value(xp, a, y, b, rp.plan, blur)
-                - entropic_value(xm, a, y, b, rm.plan, blur)) / (2 * h)  # fmt: skip
+    fd_value = (rp.entropic_cost - rm.entropic_cost) / (2 * h)
     assert r.gradient[i, 0] == pytest.approx(fd_value, rel=1e-5)
     assert abs(fd_cost - fd_value) > 1e-3 * abs(fd_value)
 
@@ -93,7 +93,7 @@ def test_cost_converges_to_exact_w1_as_blur_shrinks():
     errors = []
     for blur in (4.0, 2.0, 1.0, 0.5, 0.25, 0.1):
         r = transport(x, a, y, b, p=1, solver="sinkhorn", blur=blur, tol=1e-9, max_iter=200_000)
-        value = entropic_value(x, a, y, b, r.plan, blur)
+        value = r.entropic_cost
         assert -1e-7 <= r.cost - w1 <= value - w1 + 1e-7
         assert value - w1 <= blur * np.log(30) + 1e-7
         errors.append(r.cost - w1)

@@ -78,6 +78,11 @@ class TransportResult:
         pairs kept coarser than a pixel (``Σ w (r_I + r_J)``, r the nodes' mean
         radius; it does not cover the restriction of the candidate edges). None
         for the entropic solvers.
+    entropic_cost : float or None
+        The entropic value ``OT_ε = ⟨P, C⟩ + ε KL(P | a ⊗ b)`` (Eq. 5) of the
+        returned plan, whose derivative in the source positions is
+        ``gradient`` (the entropic plan is unique); computed by the dense
+        ``"sinkhorn"`` solver, None for the others.
     """
 
     cost: float
@@ -94,6 +99,7 @@ class TransportResult:
     epsilon: float = 0.0
     levels: int = 1
     cost_error_bound: float | None = None
+    entropic_cost: float | None = None
 
 
 @dataclass(frozen=True, eq=False)

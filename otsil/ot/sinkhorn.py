@@ -436,6 +436,7 @@ def solve_sinkhorn(
     kernel = DenseKernel(cost_matrix(xs, ys, p), a[si], b[tj], g0)
     stages = _stages(xs, ys, p, epsilon, options, warm)
     iters, converged = _run_stages(kernel, stages, options)
+    value = _entropic_value(kernel.G, kernel.C, a[si], b[tj], epsilon)
     kernel.C = None  # free the cost matrix before the gradient pass
     P = kernel.G
     if len(si) < n or len(tj) < m:
@@ -453,6 +454,7 @@ def solve_sinkhorn(
         iterations=iters,
         state=state,
         epsilon=epsilon,
+        entropic_cost=value,
     )
     if not converged:
         warnings.warn(
@@ -462,6 +464,16 @@ def solve_sinkhorn(
             stacklevel=3,
         )
     return res
+
+
+def _entropic_value(P: np.ndarray, C: np.ndarray, a, b, epsilon: float) -> float:
+    """``⟨P, C⟩ + ε Σ P log(P / (a b))`` over the plan's positive entries (Eq. 5).
+
+    With both marginals met, the ``− Σ P + Σ a b`` of the generalised KL cancel.
+    """
+    pos = P > 0
+    ratio = P[pos] / (a[:, None] * b[None, :])[pos]
+    return float(np.sum(P * C) + epsilon * np.sum(P[pos] * np.log(ratio)))
 
 
 def _warm(state, m: int) -> bool:
