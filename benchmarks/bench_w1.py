@@ -7,7 +7,12 @@ Problems (deterministic):
 - ``strategy256_iouXX``: the pixel strategy's case — source = a silhouette's pixel
   centres at 256², mapped to the target's 1024² pixel units, target =
   ``coarsen_mask(mask_1024, 4)``, at several IoU;
-- ``px128_overlap``: small enough for ``ot.emd`` on the full sets.
+- ``px128_overlap``: small enough for ``ot.emd`` on the full sets;
+- ``px512_wide_iouXX``: a disc against a wide ellipse (400 × 140 px, cut by
+  the frame) at 512², at IoU 0.47 / 0.24 / 0.06: a round source meeting a
+  non-square target, barely overlapping at the last;
+- ``frame640x400``: a non-square frame (640 × 400), disc against a wide
+  ellipse at IoU 0.43.
 
 Each (problem, solver) runs in its own subprocess so that peak memory (``ru_maxrss``)
 is that run's alone. Solvers: ``w1`` = ``otsil.transport(p=1, solver="auto")``;
@@ -53,6 +58,12 @@ def ellipse_mask(res, cx, cy, rx, ry):
     return ((xx - cx * res) / (rx * res)) ** 2 + ((yy - cy * res) / (ry * res)) ** 2 < 1
 
 
+def ellipse_px(h, w, cx, cy, rx, ry):
+    """An ellipse in an h × w frame, centre and radii in pixels."""
+    yy, xx = np.mgrid[:h, :w] + 0.5
+    return ((xx - cx) / rx) ** 2 + ((yy - cy) / ry) ** 2 < 1
+
+
 def pixels(mask, scale=1.0):
     i, j = np.nonzero(mask)
     return np.column_stack([j + 0.5, i + 0.5]).astype(float) * scale
@@ -66,6 +77,12 @@ def problem(name):
     """(x, a, y, b, grid_res, grid_scale, description)."""
     from otsil.distribution import coarsen_mask
 
+    if name.startswith("px512_wide") or name == "frame640x400":
+        h, w = (400, 640) if name == "frame640x400" else (512, 512)
+        dx = {"iou47": 60, "iou24": 150, "iou06": 250, "frame640x400": 80}[name.split("_")[-1]]
+        x = pixels(ellipse_px(h, w, 200, h / 2, 110, 110))
+        y = pixels(ellipse_px(h, w, 200 + dx, h / 2, 200, 70))
+        return x, None, y, None, max(h, w), 1.0, f"pixels → pixels {w}×{h}, {name}"
     if name.startswith("px"):
         res = int(name[2:5])
         disjoint = name.endswith("disjoint")
@@ -93,6 +110,10 @@ PROBLEMS = [
     "strategy256_iou90",
     "strategy256_iou60",
     "strategy256_iou30",
+    "px512_wide_iou47",
+    "px512_wide_iou24",
+    "px512_wide_iou06",
+    "frame640x400",
 ]
 
 

@@ -458,7 +458,7 @@ class Pixels(Strategy):
     blur : float
         ``plan="entropic"`` only: the blur ε in rendering pixels (scaled to
         the transport camera's pixels with the render). The paper gives no
-        ε; the sweep behind the default 1: ``docs/results.md``.
+        ε; the sweep behind the default 2: ``docs/results.md``.
     footprint : {"centre", "cone"}
         Which faces receive a pixel's vector (𝒱(p; t) of Eq. 10).
         ``"centre"`` (default): the faces whose projection contains the pixel
@@ -513,7 +513,7 @@ class Pixels(Strategy):
     plan: Literal["solver", "relay", "entropic"] = "solver"
     average: Literal["all", "moving", "sum"] = "sum"
     footprint: Literal["centre", "cone"] = "centre"
-    blur: float = 1.0
+    blur: float = 2.0
 
     def __post_init__(self):
         _check_lift(self.lift)
