@@ -187,3 +187,26 @@ def test_sum_average_weighs_by_area():
 def test_footprint_is_checked():
     with pytest.raises(ValueError, match="footprint"):
         Pixels(footprint="ray")
+
+
+def test_moving_cone_lift_counts_only_moving_pixels():
+    """``average="moving"`` with the cone: with every pixel moving it is ``"all"``; a still
+    pixel's faces are pooled over the moving pixels only."""
+    mesh, cam = shapes.sphere(2), Camera.default(24)
+    target = rasterize(mesh.with_vertices(mesh.vertices * 0.7 + [0.3, 0, 0]), cam).mask
+    all_ = PixelsW1(resolution=None, footprint="cone")
+    moving = PixelsW1(resolution=None, footprint="cone", average="moving")
+    s_all = all_.sample(mesh, cam)
+    g = np.random.default_rng(5).normal(size=(s_all.n, 2))
+    from types import SimpleNamespace
+
+    def lift(strategy, grad):
+        samples = strategy.sample(mesh, cam)
+        vel, _ = strategy.lift_velocity(mesh, samples, target, SimpleNamespace(gradient=grad))
+        return vel
+
+    np.testing.assert_allclose(lift(moving, g), lift(all_, g), rtol=1e-12, atol=1e-14)
+    still = g.copy()
+    still[::2] = 0.0  # half the pixels still: "moving" differs from "all"
+    v_moving, v_all = lift(moving, still), lift(all_, still)
+    assert np.abs(v_moving).sum() > np.abs(v_all).sum()
