@@ -7,7 +7,8 @@ per run on stdout (tables in docs/results.md, section "The paper's readings"):
 - ``--sweep footprint``: ``PixelsW1(resolution=r, footprint=f)`` for r in
   128/256/512 and f in centre/cone;
 - ``--sweep blur``: ``PixelsW1(resolution=128, plan="entropic", blur=b)`` for b
-  in 0.5/1/2/4 rendering pixels.
+  in 0.5/1/2/4 rendering pixels;
+- ``--sweep both``: the cone lift with the entropic plan at blur 2, 128².
 
     OTSIL_DATA_DIR=/work/shared/meshes python benchmarks/sweep_pixel_readings.py \
         --sweep footprint --iters 50
@@ -42,15 +43,17 @@ def run(strategy: PixelsW1, iters: int) -> dict:
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--sweep", choices=("footprint", "blur"), required=True)
+    ap.add_argument("--sweep", choices=("footprint", "blur", "both"), required=True)
     ap.add_argument("--iters", type=int, default=50)
     args = ap.parse_args()
     if args.sweep == "footprint":
         cases = [
             ({"resolution": r, "footprint": f}) for r in (128, 256, 512) for f in ("centre", "cone")
         ]
-    else:
+    elif args.sweep == "blur":
         cases = [{"resolution": 128, "plan": "entropic", "blur": b} for b in (0.5, 1.0, 2.0, 4.0)]
+    else:
+        cases = [{"resolution": 128, "plan": "entropic", "blur": 2.0, "footprint": "cone"}]
     for options in cases:
         print(json.dumps({**options, **run(PixelsW1(**options), args.iters)}), flush=True)
 
