@@ -65,9 +65,11 @@ from otsil.camera import Camera
 from otsil.mesh import Mesh
 
 __all__ = [
+    "Footprints",
     "Fragments",
     "MaskTopology",
     "Raster",
+    "footprint_overlaps",
     "is_closed_oriented",
     "mask_topology",
     "rasterize",
@@ -284,6 +286,88 @@ def rasterize_screen(
         f_depth = 1.0 / f_w if perspective else f_w
         frag = Fragments(f_pixel, f_face, f_depth, (h, w), n_faces)
     return Raster(covered.reshape(h, w), face_id, zbuf.reshape(h, w), frag)
+
+
+@dataclass(frozen=True, eq=False)
+class Footprints:
+    """Every (pixel square, face) pair whose interiors overlap, with the overlap's area.
+
+    The pixel footprint of row ``i``, column ``j`` is the closed square
+    ``[j, j + 1] × [i, i + 1]``; a face's projection, either orientation,
+    overlaps it when the intersection has positive area. Pairs are ordered
+    by face, then by pixel.
+
+    Attributes
+    ----------
+    pixel, face : ndarray, shape (K,)
+        Flat pixel index ``i * W + j`` and face index, int64.
+    area : ndarray, shape (K,)
+        Area of the intersection in square pixels, float64 (a square inside
+        a face has area 1; the areas of one face sum to its projected area
+        when all its pixels are listed).
+    shape : (H, W)
+    n_faces : int
+    """
+
+    pixel: np.ndarray
+    face: np.ndarray
+    area: np.ndarray
+    shape: tuple[int, int]
+    n_faces: int
+
+
+def footprint_overlaps(uv, faces, shape: tuple[int, int], *, pixels=None) -> Footprints:
+    """The overlap of each face's projection with each pixel's square footprint.
+
+    The area is integrated in closed form along the triangle's edges
+    (Green's theorem, :func:`otsil._raster_loops.square_overlap`; a compiled loop over the
+    pixels of each face's bounding box) in floating point: not exact
+    like :func:`rasterize_screen`'s coverage, and a pair whose float area is
+    below 1e-10 square pixels — rounding noise of an edge along a pixel
+    side — is left out. This is a pixel's visual *cone* (its whole square),
+    where :class:`Fragments` samples the ray through the pixel centre.
+
+    Parameters
+    ----------
+    uv, faces, shape
+        As for :func:`rasterize_mask_screen`.
+    pixels : array_like of bool, shape (H, W), optional
+        Only these pixels are listed (e.g. the silhouette); all when None.
+
+    Returns
+    -------
+    Footprints
+
+    Examples
+    --------
+    A right triangle of legs 2 from a pixel corner covers one pixel fully
+    and half of two others:
+
+    >>> fp = footprint_overlaps([[1, 1], [3, 1], [1, 3]], [[0, 1, 2]], (4, 4))
+    >>> fp.pixel.tolist(), fp.area.round(6).tolist()
+    ([5, 6, 9], [1.0, 0.5, 0.5])
+    """
+    uv, _, faces, h, w = _check_screen_input(uv, None, faces, shape, False)
+    if pixels is not None:
+        pixels = np.asarray(pixels, dtype=bool)
+        if pixels.shape != (h, w):
+            raise ValueError(f"pixels must be a bool mask of shape {(h, w)}, got {pixels.shape}")
+    x3 = np.ascontiguousarray(uv[:, 0][faces.T])
+    y3 = np.ascontiguousarray(uv[:, 1][faces.T])
+    # Pixel columns j with (j, j + 1) meeting (xmin, xmax), likewise rows.
+    c0 = np.clip(np.floor(x3.min(axis=0)), 0, w).astype(np.int64)
+    c1 = np.clip(np.ceil(x3.max(axis=0)), 0, w).astype(np.int64)  # exclusive
+    r0 = np.clip(np.floor(y3.min(axis=0)), 0, h).astype(np.int64)
+    r1 = np.clip(np.ceil(y3.max(axis=0)), 0, h).astype(np.int64)
+    bound = int((np.maximum(c1 - c0, 0) * np.maximum(r1 - r0, 0)).sum())
+    live = np.ones(h * w, dtype=bool) if pixels is None else pixels.ravel()
+    pixel = np.empty(bound, dtype=np.int64)
+    face = np.empty(bound, dtype=np.int64)
+    area = np.empty(bound)
+    from otsil._raster_loops import footprint_pairs  # numba: loaded on first use
+
+    k = footprint_pairs(x3, y3, c0, c1, r0, r1, live, w, pixel, face, area)
+    return Footprints(pixel[:k], face[:k], area[:k], (h, w), len(faces))
 
 
 @dataclass(frozen=True, eq=False)

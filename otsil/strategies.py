@@ -137,8 +137,9 @@ class Strategy:
        transported to (default: :meth:`Target.coerce`);
     2. :meth:`sample` — the source distribution S(θ) and its lift 𝔏;
     3. :func:`otsil.transport` from S(θ) to T(I) with exponent ``samples.p``,
-       the options of :meth:`transport_options` (the caller's override them)
-       and the plan when :attr:`needs_plan` is true;
+       the solver and options of :meth:`transport_setup` (by default the
+       caller's solver and :meth:`transport_options`; the caller's options
+       override them) and the plan when :attr:`needs_plan` is true;
     4. :meth:`lift_velocity` — the vertex velocity ``𝔏 u`` from the per-sample
        vectors ``u`` of :func:`image_velocity`.
 
@@ -178,6 +179,13 @@ class Strategy:
         declared = self.TRANSPORT_OPTIONS.get(solver, {})
         return {option: getattr(self, f) for f, option in declared.items() if getattr(self, f)}
 
+    def transport_setup(
+        self, solver: str, samples: Samples, target: Target
+    ) -> tuple[str, dict[str, Any]]:
+        """Hook 3, given the samples: the solver to call for the caller's ``solver``, and
+        this strategy's options for it (default: that solver, :meth:`transport_options`)."""
+        return solver, self.transport_options(solver)
+
     @property
     def needs_plan(self) -> bool:
         """Whether :meth:`lift_velocity` reads the transport plan (default: no, gradients only)."""
@@ -210,6 +218,7 @@ class Strategy:
         t0 = time.perf_counter()
         samples = self.sample(mesh, camera)
         t1 = time.perf_counter()
+        solver, options = self.transport_setup(solver, samples, t)
         result = transport(
             samples.positions,
             samples.masses,
@@ -219,7 +228,7 @@ class Strategy:
             solver=solver,
             warm_start=warm_start,
             return_plan=self.needs_plan,
-            **{**self.transport_options(solver), **transport_options},
+            **{**options, **transport_options},
         )
         t2 = time.perf_counter()
         velocity, samples = self.lift_velocity(mesh, samples, t, result)
@@ -376,9 +385,13 @@ class Centroids(Strategy):
 
 
 #: Plan choices of the pixel strategy (see :class:`Pixels`).
-PIXEL_PLANS = ("solver", "relay")
+PIXEL_PLANS = ("solver", "relay", "entropic")
 #: Face-averaging rules of the pixel strategy's lift (see :class:`Pixels`).
 PIXEL_AVERAGES = ("all", "moving", "sum")
+#: Which faces a pixel's vector reaches (see :class:`Pixels`).
+PIXEL_FOOTPRINTS = ("centre", "cone")
+#: ``Pixels(plan="entropic")`` solves on a dense kernel up to this many entries N·M.
+ENTROPIC_DENSE_ENTRIES = 25_000_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -391,7 +404,9 @@ class _PixelFragments:
     scale: np.ndarray  # transport pixels per rendering pixel, (sx, sy)
     sample: np.ndarray  # (K,) sample of each fragment
     face: np.ndarray  # (K,) face of each fragment
-    blocks: np.ndarray  # (K, 3, 2) backprojection at the fragment's point
+    blocks: np.ndarray  # (K, 3, 2) backprojection at each fragment's point ("centre"),
+    # or (V, 3, 2) at each vertex ("cone", with weight)
+    weight: np.ndarray | None = None  # (K,) overlap area ("cone"); None: 1 each ("centre")
 
 
 @dataclass(frozen=True, eq=False)
@@ -409,7 +424,8 @@ class Pixels(Strategy):
     sample of mass 1/N. After the transport, each pixel's image vector is
     backprojected at every face whose projection contains the pixel's centre
     (front and back alike, at that face's depth there), pooled per face and
-    then per vertex (Eq. 10).
+    then per vertex (Eq. 10); with ``footprint="cone"`` it reaches every face
+    overlapping the pixel's square instead.
 
     The defaults (``p=2, average="sum"``) are otsil's, not the paper's; the
     paper's Eq. 9–10 (W1 and face means) is :class:`PixelsW1`. How the two
@@ -430,11 +446,38 @@ class Pixels(Strategy):
         Cost exponent. 2: a unique plan and barycentric velocities ŷᵢ − xᵢ
         that shrink as the shapes meet. 1 (the paper's): every pixel outside
         the overlap moves at unit speed, the mean unit direction of its mass.
-    plan : {"solver", "relay"}
-        Which W1 subgradient to lift (p = 1 only; the W1 plan is not unique
-        where the silhouettes overlap): the solver's plan, which keeps the
-        shared mass in place (:func:`otsil.ot.common_mass_reduction`), or the
-        relay plan (Notes).
+    plan : {"solver", "relay", "entropic"}
+        Which W1 plan to lift (p = 1 only; the W1 plan is not unique where
+        the silhouettes overlap): the exact solver's plan, which keeps the
+        shared mass in place (:func:`otsil.ot.common_mass_reduction`), the
+        relay plan (Notes), or ``"entropic"``: the unique plan of the
+        regularised problem ⟨P, C⟩ + ε KL(P | a ⊗ b) (§2.4, Eq. 5, as the
+        paper solves it) with ε = ``blur`` (for p = 1, ε is a length), by
+        Sinkhorn (multiscale beyond a dense kernel's size); the velocity is
+        the gradient of that entropic value.
+    blur : float
+        ``plan="entropic"`` only: the blur ε in rendering pixels (scaled to
+        the transport camera's pixels with the render). The paper gives no
+        ε; the sweep behind the default 2: ``docs/results.md``.
+    footprint : {"centre", "cone"}
+        Which faces receive a pixel's vector (𝒱(p; t) of Eq. 10).
+        ``"centre"`` (default): the faces whose projection contains the pixel
+        centre, each with weight 1, each backprojected at its point under the
+        centre — a ray. ``"cone"``: the faces whose projection overlaps the
+        pixel's square footprint, each weighted by the overlap's area in
+        rendering pixels (:func:`otsil.raster.footprint_overlaps`) — the
+        pixel's "visual cone" as the paper words Eq. 10, so this is the
+        paper's reading. Area weights give a face its projected area inside
+        the silhouette as total weight, whatever its size against a pixel;
+        the centre count is that area rounded to whole centres (zero for a
+        face between centres, which ``"centre"`` leaves unmoved), so
+        ``"sum"`` keeps its scale. The cone pools the image vectors per face
+        and per vertex as ``average`` says and backprojects each vertex's
+        mean at the vertex (the paper's single C⁻ᵀ per vertex): a uniform
+        image motion then moves every reached vertex's projection by exactly
+        that motion. The samples (Eq. 9) are the same pixel centres either
+        way. Cost and vertex coverage: ``benchmarks/RESULTS.md``
+        (``bench_cone``), ``docs/results.md``.
     average : {"all", "moving", "sum"}
         How Eq. 10 pools. ``"all"``: each face takes the mean over the pixels
         in its cone, each vertex the mean over its adjacent faces that received
@@ -467,8 +510,10 @@ class Pixels(Strategy):
     lift: str = DEFAULT_LIFT
     resolution: int | tuple[int, int] | None = 256
     p: int = 2
-    plan: Literal["solver", "relay"] = "solver"
+    plan: Literal["solver", "relay", "entropic"] = "solver"
     average: Literal["all", "moving", "sum"] = "sum"
+    footprint: Literal["centre", "cone"] = "centre"
+    blur: float = 2.0
 
     def __post_init__(self):
         _check_lift(self.lift)
@@ -480,8 +525,18 @@ class Pixels(Strategy):
             raise ValueError(
                 "plan='relay' chooses among W1 plans; use it with p=1 (PixelsW1, 'pixels-w1')"
             )
+        if self.plan == "entropic" and self.p != 1:
+            raise ValueError(
+                "plan='entropic' is the entropic W1 plan; use it with p=1 (PixelsW1), "
+                "p=2 is entropic already (solver 'auto')"
+            )
+        _check_cell(self.blur, "blur", " of rendering pixels")
+        if self.plan == "entropic" and self.blur == 0:
+            raise ValueError("plan='entropic' needs a positive blur (rendering pixels)")
         if self.average not in PIXEL_AVERAGES:
             raise ValueError(f"average must be one of {PIXEL_AVERAGES}, got {self.average!r}")
+        if self.footprint not in PIXEL_FOOTPRINTS:
+            raise ValueError(f"footprint must be one of {PIXEL_FOOTPRINTS}, got {self.footprint!r}")
 
     def _render_camera(self, camera: Camera) -> Camera:
         if self.resolution is None:
@@ -520,6 +575,26 @@ class Pixels(Strategy):
         """The relay plan is built from the solver's plan."""
         return self.plan == "relay"
 
+    def transport_setup(
+        self, solver: str, samples: Samples, target: Target
+    ) -> tuple[str, dict[str, Any]]:
+        """``plan="entropic"``: the entropic solver (dense Sinkhorn while the N × M kernel
+        is at most :data:`ENTROPIC_DENSE_ENTRIES`, else multiscale) for ``solver="auto"``,
+        with the blur in the transport camera's pixels."""
+        if self.plan != "entropic":
+            return super().transport_setup(solver, samples, target)
+        if solver == "auto":
+            dense = samples.n * len(target.points) <= ENTROPIC_DENSE_ENTRIES
+            solver = "sinkhorn" if dense else "multiscale"
+        if solver not in ("sinkhorn", "multiscale"):
+            raise ValueError(
+                f"plan='entropic' needs an entropic solver ('auto', 'sinkhorn' or "
+                f"'multiscale'), got solver={solver!r}"
+            )
+        # the samples' positions are in transport pixels, the blur in rendering pixels
+        scale = float(np.mean(samples.fragments.scale))
+        return solver, {"blur": self.blur * scale}
+
     def lift_velocity(
         self, mesh: Mesh, samples: Samples, target: Target, result
     ) -> tuple[np.ndarray, Samples]:
@@ -537,11 +612,16 @@ class Pixels(Strategy):
         return np.asarray(lift @ u.ravel()).reshape(-1, 3), samples
 
     def _fragments(self, mesh: Mesh, camera: Camera) -> _PixelFragments:
-        from otsil.raster import rasterize
+        from otsil.raster import rasterize_screen, screen_input
 
         render_cam = self._render_camera(camera)
-        raster = rasterize(mesh, render_cam, fragments=True)
-        pix = np.flatnonzero(raster.mask.ravel())
+        cone = self.footprint == "cone"
+        uv, z, shape, perspective = screen_input(mesh, render_cam)  # rasterize(), keeping uv
+        raster = rasterize_screen(
+            uv, z, mesh.faces, shape, perspective=perspective, fragments=not cone
+        )
+        mask = raster.mask
+        pix = np.flatnonzero(mask.ravel())
         if pix.size == 0:
             raise ValueError(
                 "the source silhouette is empty (the mesh is outside the view or too small "
@@ -555,16 +635,26 @@ class Pixels(Strategy):
         scale = self._scale(camera, render_cam)
         positions = centre * scale
 
-        frag = raster.fragments
         sample_of_pixel = np.full(render_cam.width * render_cam.height, -1, dtype=np.int64)
         sample_of_pixel[pix] = np.arange(pix.size)
+        if cone:
+            # every (silhouette pixel, face) overlap, weighted by its area; the pooled
+            # image vectors are backprojected once per vertex, at the vertex
+            from otsil.raster import footprint_overlaps
+
+            fp = footprint_overlaps(uv, mesh.faces, shape, pixels=mask)
+            blocks = backprojection_matrices(camera.jacobian(mesh.vertices), self.lift)
+            return _PixelFragments(
+                positions, sample_of_pixel, shape, scale, sample_of_pixel[fp.pixel], fp.face,
+                blocks, fp.area
+            )  # fmt: skip
+        frag = raster.fragments
         s = sample_of_pixel[frag.pixel]
         keep = s >= 0
         s, face, depth = s[keep], frag.face[keep], frag.depth[keep]
         fcentre = np.column_stack([frag.pixel[keep] % w + 0.5, frag.pixel[keep] // w + 0.5])
         points = render_cam.unproject(fcentre, depth)
         blocks = backprojection_matrices(camera.jacobian(points), self.lift)
-        shape = (render_cam.height, render_cam.width)
         return _PixelFragments(positions, sample_of_pixel, shape, scale, s, face, blocks)
 
     @staticmethod
@@ -577,18 +667,38 @@ class Pixels(Strategy):
         pixels.
         """
         s, face, blocks = frags.sample, frags.face, frags.blocks
+        cone = frags.weight is not None  # blocks per vertex, weights per fragment
+        a = frags.weight if cone else np.ones(face.size)
         if active is not None:
             keep = active[s]
-            s, face, blocks = s[keep], face[keep], blocks[keep]
+            s, face, a = s[keep], face[keep], a[keep]
+            blocks = blocks if cone else blocks[keep]
         n_v, n_f, n = mesh.n_vertices, mesh.n_faces, len(frags.positions)
-        count = np.bincount(face, minlength=n_f)
-        weight = np.ones(face.size) if average == "sum" else 1.0 / count[face]
-        to_faces = _sparse_blocks(blocks, face, s, weight, (3 * n_f, 2 * n))
-        # vertex = mean over its covered faces (or all its faces, "sum"): column (f, k) of a
-        # covered face f holds component k of its three corners, weighted by 1 / (that count)
+        # a face's total weight: its pixel count ("centre") or overlap area ("cone")
+        count = np.bincount(face, weights=a, minlength=n_f)
+        weight = a if average == "sum" else a / count[face]
+        # vertex = mean over its covered faces (or all its faces, "sum")
         covered = count > 0
         corners = mesh.faces[covered]
         n_cov = np.bincount((mesh.faces if average == "sum" else corners).ravel(), minlength=n_v)
+        if cone:
+            # pool the image vectors straight into the vertices (V, N), then backproject
+            # once per vertex, at the vertex (not per fragment: J(v) J⁺(v) u = u exactly)
+            vert = mesh.faces[face].ravel()
+            pool = sp.coo_matrix(  # duplicates add up in products: no conversion needed
+                (np.repeat(weight, 3) / n_cov[vert], (vert, np.repeat(s, 3))), shape=(n_v, n)
+            )
+            idx = np.arange(n_v)
+            back = _sparse_blocks(blocks, idx, idx, np.ones(n_v), (3 * n_v, 2 * n_v))
+            return LinearOperator(
+                (3 * n_v, 2 * n),
+                matvec=lambda x: back @ (pool @ np.reshape(x, (n, 2))).ravel(),
+                rmatvec=lambda y: (pool.T @ np.reshape(back.T @ np.ravel(y), (n_v, 2))).ravel(),
+                dtype=np.float64,
+            )
+        to_faces = _sparse_blocks(blocks, face, s, weight, (3 * n_f, 2 * n))
+        # column (f, k) of a covered face f holds component k of its three corners,
+        # weighted by 1 / (the vertex's count)
         indices = np.broadcast_to(
             3 * corners[:, None, :] + np.arange(3)[:, None], (len(corners), 3, 3)
         )
@@ -611,6 +721,12 @@ class PixelsW1(Pixels):
     any, so a uniform image motion lifts to that motion. The
     paper-reproduction experiments use it; ``plan="relay"`` needs it (or
     ``p=1``). Results: ``docs/results.md`` (metamorphosis).
+
+    Two readings closer to the paper's words are options, not defaults (the
+    reproductions were run without them): ``footprint="cone"`` gives each
+    pixel's vector to every face overlapping the pixel (Eq. 10's "visual
+    cone"), and ``plan="entropic"`` transports with the regularised plan of
+    §2.4 (Eq. 5) at ``blur`` rendering pixels. ``docs/results.md`` compares them.
     """
 
     name: ClassVar[str] = "pixels-w1"
