@@ -204,7 +204,10 @@ def open_executor(workers: int | None = None, scheduler: str | None = None) -> I
                         threads_per_worker=1,
                         processes=True,  # the numerical code holds the GIL: threads would queue
                         host="127.0.0.1",
-                        dashboard_address=None,
+                        dashboard_address=None,  # no dashboard pages, but the scheduler
+                        # still serves its health routes over HTTP, on 8787 unless told
+                        # otherwise: a free port on loopback, so two runs never collide
+                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                         memory_limit=0,  # no limit, like a serial run: never killed for its size
                         # distributed's own warnings are about itself (a worker slow to exit after
                         # the work is done, under load); errors still show
