@@ -150,9 +150,7 @@ print(
     f"vertices outside the box: median move {np.median(moved[outside]) / diagonal:.2%}, "
     f"95th percentile {np.percentile(moved[outside], 95) / diagonal:.2%} of the diagonal"
 )
-print(
-    f"inside the box: median move {np.median(moved[~outside]) / diagonal:.2%} of the diagonal"
-)
+print(f"inside the box: median move {np.median(moved[~outside]) / diagonal:.2%} of the diagonal")
 print(
     f"self-intersecting face pairs: {count_self_intersections(start)} before, "
     f"{count_self_intersections(final)} after"
