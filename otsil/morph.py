@@ -96,15 +96,19 @@ def prepare_target(target, camera: Camera | None, resolution, normalize: bool):
     """The target mask and the camera at its resolution.
 
     A mesh (or mesh path / registry name) is rendered once with the camera; a
-    mask array or image file is used as it is, its size setting the resolution.
+    mask array or image file is used as it is, its size setting the resolution;
+    a name of :mod:`otsil.targets` is drawn at the width ``resolution``.
     """
     from otsil.data import resolve_mesh
     from otsil.io import read_mask
     from otsil.metrics import check_mask
     from otsil.raster import rasterize
+    from otsil.targets import is_target, target_mask
 
     if _is_image(target):
         target = read_mask(target)
+    elif is_target(target):  # a procedural mask: drawn at the width of the resolution
+        target = target_mask(target, resolution if np.isscalar(resolution) else resolution[0])
     if isinstance(target, np.ndarray):
         mask = check_mask(target, "target mask")
         h, w = mask.shape

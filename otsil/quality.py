@@ -36,6 +36,9 @@ __all__ = [
     "intersecting_pairs",
     "count_self_intersections",
     "silhouette_jaggedness",
+    "small_face_share",
+    "min_angles",
+    "angle_quantiles",
 ]
 
 
@@ -122,6 +125,55 @@ def collapsed_share(start: Mesh, final: Mesh, threshold: float = 0.1) -> float:
     if not ok.any():
         return float("nan")
     return float(np.mean(a1[ok] < threshold * a0[ok]))
+
+
+def small_face_share(mesh: Mesh, threshold: float = 0.1) -> float:
+    """Share of faces whose area is below ``threshold`` times the median face area.
+
+    A measure that needs no start mesh, for meshes whose faces changed during
+    the run (remeshing), where :func:`collapsed_share` does not apply.
+
+    Examples
+    --------
+    >>> from otsil import shapes
+    >>> small_face_share(shapes.sphere(2))
+    0.0
+    """
+    if not 0 < threshold < 1:
+        raise ValueError(f"threshold must be in (0, 1), got {threshold}")
+    a = face_areas(mesh.vertices, mesh.faces)
+    return float(np.mean(a < threshold * np.median(a))) if a.size else float("nan")
+
+
+def min_angles(mesh: Mesh) -> np.ndarray:
+    """The smallest interior angle of each face, in degrees, shape (F,).
+
+    Degenerate faces (a zero-length side) get 0.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> m = Mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]]), np.array([[0, 1, 2]]))
+    >>> np.round(min_angles(m), 6).tolist()
+    [45.0]
+    """
+    t = mesh.vertices[mesh.faces]  # (F, 3, 3)
+    out = np.full(len(t), np.inf)
+    for k in range(3):
+        a = t[:, (k + 1) % 3] - t[:, k]
+        b = t[:, (k + 2) % 3] - t[:, k]
+        na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+        ok = (na > 0) & (nb > 0)
+        cos = np.ones(len(t))
+        cos[ok] = np.einsum("ij,ij->i", a[ok], b[ok]) / (na[ok] * nb[ok])
+        ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        out = np.minimum(out, np.where(ok, ang, 0.0))
+    return out
+
+
+def angle_quantiles(mesh: Mesh, q=(10, 50)) -> np.ndarray:
+    """Percentiles ``q`` of :func:`min_angles` (degrees)."""
+    return np.percentile(min_angles(mesh), q)
 
 
 def edge_length_ratios(start: Mesh, final: Mesh) -> np.ndarray:
