@@ -127,50 +127,6 @@ def collapsed_share(start: Mesh, final: Mesh, threshold: float = 0.1) -> float:
     return float(np.mean(a1[ok] < threshold * a0[ok]))
 
 
-def small_face_share(mesh: Mesh, threshold: float = 0.1) -> float:
-    """Share of faces whose area is below ``threshold`` times the median face area.
-
-    A measure that needs no start mesh, for meshes whose faces changed during
-    the run (remeshing), where :func:`collapsed_share` does not apply.
-
-    Examples
-    --------
-    >>> from otsil import shapes
-    >>> small_face_share(shapes.sphere(2))
-    0.0
-    """
-    if not 0 < threshold < 1:
-        raise ValueError(f"threshold must be in (0, 1), got {threshold}")
-    a = face_areas(mesh.vertices, mesh.faces)
-    return float(np.mean(a < threshold * np.median(a))) if a.size else float("nan")
-
-
-def min_angles(mesh: Mesh) -> np.ndarray:
-    """The smallest interior angle of each face, in degrees, shape (F,).
-
-    Degenerate faces (a zero-length side) get 0.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> m = Mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]]), np.array([[0, 1, 2]]))
-    >>> np.round(min_angles(m), 6).tolist()
-    [45.0]
-    """
-    t = mesh.vertices[mesh.faces]  # (F, 3, 3)
-    out = np.full(len(t), np.inf)
-    for k in range(3):
-        a = t[:, (k + 1) % 3] - t[:, k]
-        b = t[:, (k + 2) % 3] - t[:, k]
-        na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
-        ok = (na > 0) & (nb > 0)
-        cos = np.ones(len(t))
-        cos[ok] = np.einsum("ij,ij->i", a[ok], b[ok]) / (na[ok] * nb[ok])
-        ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-        out = np.minimum(out, np.where(ok, ang, 0.0))
-    return out
-
-
 def angle_quantiles(mesh: Mesh, q=(10, 50)) -> np.ndarray:
     """Percentiles ``q`` of :func:`min_angles` (degrees)."""
     return np.percentile(min_angles(mesh), q)
@@ -236,6 +192,62 @@ def is_closed(faces: np.ndarray) -> bool:
     n = int(f.max()) + 1
     _, counts = np.unique(e[:, 0] * n + e[:, 1], return_counts=True)
     return bool(np.all(counts == 2))
+
+
+# --------------------------------------------------------------------------- one mesh alone
+
+
+def small_face_share(mesh: Mesh, threshold: float = 0.1) -> float:
+    """Share of faces whose area is below ``threshold`` times the median face area.
+
+    The collapse measure for a mesh that does not share its faces with the
+    start (after remeshing, :func:`collapsed_share` does not apply).
+
+    Parameters
+    ----------
+    mesh : Mesh
+    threshold : float
+        Fraction of the median face area, in (0, 1).
+
+    Returns
+    -------
+    float in [0, 1]
+
+    Examples
+    --------
+    >>> from otsil import shapes
+    >>> small_face_share(shapes.sphere(2))
+    0.0
+    """
+    if not isinstance(mesh, Mesh):
+        raise TypeError(f"mesh must be an otsil.mesh.Mesh, got {type(mesh).__name__}")
+    if not 0 < threshold < 1:
+        raise ValueError(f"threshold must be in (0, 1), got {threshold}")
+    a = face_areas(mesh.vertices, mesh.faces)
+    return float(np.mean(a < threshold * np.median(a)))
+
+
+def min_angles(mesh: Mesh) -> np.ndarray:
+    """Smallest interior angle of every face, in degrees, shape (F,).
+
+    60 for an equilateral triangle, 0 for a degenerate one; its distribution
+    (e.g. percentiles 1, 5, 50) measures how well shaped the faces are.
+
+    Examples
+    --------
+    >>> from otsil.mesh import Mesh
+    >>> m = Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+    >>> min_angles(m).round(6).tolist()
+    [45.0]
+    """
+    if not isinstance(mesh, Mesh):
+        raise TypeError(f"mesh must be an otsil.mesh.Mesh, got {type(mesh).__name__}")
+    p = mesh.vertices[mesh.faces]  # (F, 3 corners, 3)
+    u = np.roll(p, -1, axis=1) - p  # corner k to corner k + 1
+    w = np.roll(p, 1, axis=1) - p  # corner k to corner k - 1
+    cross = np.linalg.norm(np.cross(u, w), axis=2)
+    dot = np.einsum("fkd,fkd->fk", u, w)
+    return np.degrees(np.arctan2(cross, dot)).min(axis=1)
 
 
 # --------------------------------------------------------------------------- self-intersections
