@@ -116,16 +116,37 @@ class Integrator(ABC):
         self.n_steps += 1
         return self._x.copy()
 
-    def reset(self, vertices: np.ndarray, faces: np.ndarray | None = None) -> None:
+    def reset(self, vertices: np.ndarray, faces: np.ndarray | None = None, carry=None) -> None:
         """Restart from new positions (and optionally new faces), clearing all optimiser state.
 
         The hyper-parameters are kept. Work that depends only on the
         connectivity (Large Steps' factorisation) is redone only when it changed.
+
+        ``carry``, a callable taking a per-vertex array of the old mesh (V_old, 3)
+        to one of the new vertices (for instance
+        ``lambda a: otsil.remesh.transfer(a, old_mesh, new_mesh)``), carries the
+        moments and the step count over instead of clearing them: after a
+        remesh the optimiser goes on at the step size it had reached, where a
+        cleared Adam-type optimiser takes its largest step.
         """
         old_faces, old_n = self._faces, self.n_vertices
+        moments = {k: getattr(self, k) for k in self._moment_names} if carry else {}
+        steps = self.n_steps
         self._set_mesh(vertices, old_faces if faces is None else faces)
         changed = self.n_vertices != old_n or not np.array_equal(self._faces, old_faces)
         self._reset_state(changed)
+        if carry:
+            for name, value in moments.items():
+                moved = np.asarray(carry(value), dtype=np.float64)
+                if moved.shape != self._x.shape:
+                    raise ValueError(
+                        f"carry returned shape {moved.shape} for {name}, expected {self._x.shape}"
+                    )
+                setattr(self, name, moved)
+            self.n_steps = steps
+
+    #: Attributes holding per-vertex optimiser state, carried by :meth:`reset`.
+    _moment_names: tuple[str, ...] = ()
 
     @abstractmethod
     def _reset_state(self, connectivity_changed: bool) -> None:
@@ -237,6 +258,8 @@ class Adam(Integrator):
         self.betas = _betas(betas)
         self.eps = _positive("eps", eps)
         self._reset_state(True)
+
+    _moment_names = ("_m1", "_m2")
 
     def _reset_state(self, connectivity_changed: bool) -> None:
         self._m1 = np.zeros_like(self._x)
@@ -416,6 +439,8 @@ class LargeSteps(Integrator):
     def from_differential(self, u: np.ndarray) -> np.ndarray:
         """``x = M⁻¹ u`` with the stored factorisation, for u of shape (V, 3)."""
         return self._lu.solve(np.asarray(u, dtype=np.float64))
+
+    _moment_names = ("_m1", "_m2")
 
     def _reset_state(self, connectivity_changed: bool) -> None:
         if connectivity_changed or self.laplacian == "cotangent":

@@ -1,0 +1,81 @@
+"""Remeshing during a morph: the refinement schedule of otsil's default.
+
+A mesh that must grow a leg out of a sphere stretches its faces along the
+leg until they are too long to bend into it, and a notch's faces collapse.
+:class:`Remesher` is a refinement hook for :func:`otsil.morph` (its
+``refine`` argument): every ``every`` iterations it remeshes the current
+mesh isotropically (:func:`otsil.remesh.remesh`) to edges that project to
+about ``pixels`` pixels of a ``reference``-pixel-wide image
+(:func:`otsil.remesh.image_edge_length`), so the resolution of the surface
+follows its image, whatever the evaluation resolution. The morph then
+rebinds its integrator to the new faces (Large Steps' matrix is rebuilt, the
+optimiser's moments start again). Measured choices: ``docs/results.md``
+(hard targets).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from otsil.camera import Camera
+from otsil.mesh import Mesh
+
+__all__ = ["Remesher"]
+
+
+@dataclass(frozen=True)
+class Remesher:
+    """Remesh every ``every`` iterations to an image-space edge length.
+
+    Parameters
+    ----------
+    camera : Camera
+        The view whose pixels set the edge length (the first view's).
+    pixels : float
+        Edge length in pixels of an image whose longer side is ``reference``
+        pixels (so ``pixels * max(W, H) / reference`` pixels of the camera).
+    reference : int
+        See ``pixels``.
+    every : int
+        Remesh after iterations ``every``, ``2 every``, … (never before the
+        first step: the start mesh is the user's).
+    until : int or None
+        No remeshing after this iteration (None: no limit).
+
+    Examples
+    --------
+    >>> from otsil import Camera, shapes
+    >>> r = Remesher(Camera.default(128), every=5)
+    >>> from otsil.morph import IterationRecord
+    >>> r(IterationRecord(3, 0.5, 0.0, 0, 0), shapes.sphere(2)) is None
+    True
+    """
+
+    camera: Camera
+    pixels: float = 3.0
+    reference: int = 256
+    every: int = 10
+    until: int | None = None
+
+    def __post_init__(self):
+        if not (np.isfinite(self.pixels) and self.pixels > 0):
+            raise ValueError(f"pixels must be a positive number, got {self.pixels!r}")
+        for name in ("reference", "every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+
+    def edge_pixels(self) -> float:
+        """The edge length in the camera's pixels."""
+        return self.pixels * max(self.camera.width, self.camera.height) / self.reference
+
+    def __call__(self, record, mesh: Mesh) -> Mesh | None:
+        """A remeshed ``mesh`` when ``record.iteration`` is due, else None."""
+        it = record.iteration
+        if it == 0 or it % self.every or (self.until is not None and it > self.until):
+            return None
+        from otsil.remesh import image_edge_length, remesh
+
+        return remesh(mesh, image_edge_length(mesh, self.camera, self.edge_pixels()))

@@ -1,0 +1,70 @@
+"""The boundary velocity (carving and filling) and the hybrid strategy."""
+
+import numpy as np
+import pytest
+
+from otsil import Camera, shapes
+from otsil.boundary import Hybrid, boundary_velocity, render_factor
+from otsil.raster import rasterize_mask
+
+
+def _slab():
+    # a thin box facing the camera: its silhouette is a rectangle
+    return shapes.box((1.2, 1.2, 0.2), subdivisions=4)
+
+
+def test_no_velocity_when_the_silhouette_is_the_target():
+    mesh, cam = _slab(), Camera.default(64)
+    mask = rasterize_mask(mesh, cam)
+    v, n_excess, n_deficit = boundary_velocity(mesh, cam, mask, resolution=64)
+    assert n_excess == n_deficit == 0
+    assert np.all(v == 0)
+
+
+def test_excess_below_the_target_moves_up():
+    # target: the top half of the slab's silhouette; the bottom half must retract upwards
+    mesh, cam = _slab(), Camera.default(64)
+    mask = rasterize_mask(mesh, cam)
+    rows = np.flatnonzero(mask.any(axis=1))
+    cut = (rows[0] + rows[-1]) // 2
+    target = mask.copy()
+    target[cut:] = False
+    v, n_excess, _ = boundary_velocity(mesh, cam, target, resolution=64, grow=0.0)
+    assert n_excess > 0
+    bottom = mesh.vertices[:, 1] < -0.3
+    top = mesh.vertices[:, 1] > 0.3
+    assert v[bottom, 1].mean() > 0.01  # world +y is image up
+    assert np.abs(v[top]).max() < 1e-12  # no excess near the top half: nothing moves
+
+
+def test_deficit_beside_the_silhouette_pulls_the_rim_out():
+    mesh, cam = _slab(), Camera.default(64)
+    mask = rasterize_mask(mesh, cam)
+    cols = np.flatnonzero(mask.any(axis=0))
+    target = mask.copy()
+    target[:, cols[-1] : cols[-1] + 4] |= mask[:, cols[-1] : cols[-1] + 1]  # wider to the right
+    v, _, n_deficit = boundary_velocity(mesh, cam, target, resolution=64, grow=4.0)
+    assert n_deficit > 0
+    right = mesh.vertices[:, 0] > 0.55
+    left = mesh.vertices[:, 0] < -0.55
+    assert v[right, 0].mean() > 0.01  # world +x is image right
+    assert np.abs(v[left]).max() < 1e-12
+
+
+def test_render_factor_keeps_the_aspect():
+    assert render_factor(Camera.default((512, 384)), 256) == 2
+    assert render_factor(Camera.default((512, 512)), 128) == 4
+    assert render_factor(Camera.default((500, 333)), 256) == 1  # nothing divides both
+    assert render_factor(Camera.default(100), 256) == 1
+
+
+@pytest.mark.parametrize("bad", [dict(gain=-1.0), dict(reach=np.nan), dict(resolution=8)])
+def test_hybrid_refuses_bad_parameters(bad):
+    with pytest.raises(ValueError):
+        Hybrid(**bad)
+
+
+def test_hybrid_needs_a_mask():
+    mesh, cam = _slab(), Camera.default(32)
+    with pytest.raises(ValueError, match="mask"):
+        Hybrid().velocity(mesh, cam, (np.array([[1.0, 1.0]]), np.array([1.0])))

@@ -1,0 +1,63 @@
+"""Remeshing during a morph: the Remesher hook and carrying optimiser state across it."""
+
+import numpy as np
+import pytest
+
+from otsil import Camera, shapes
+from otsil.integrators import Adam, LargeSteps
+from otsil.mesh import normalize
+from otsil.morph import IterationRecord
+from otsil.quality import is_closed
+from otsil.schedule import Remesher
+
+
+def _rec(it):
+    return IterationRecord(it, 0.5, 0.0, 0, 0)
+
+
+@pytest.mark.parametrize("cls", [LargeSteps, Adam])
+def test_reset_with_identity_carry_changes_nothing(cls):
+    m = shapes.sphere(2)
+    rng = np.random.default_rng(0)
+    vel = [rng.normal(size=(m.n_vertices, 3)) for _ in range(6)]
+    a, b = cls(m.vertices, m.faces), cls(m.vertices, m.faces)
+    for v in vel[:3]:
+        a.step(v)
+        b.step(v)
+    b.reset(b.positions, m.faces, carry=lambda x: x)
+    for v in vel[3:]:
+        xa, xb = a.step(v), b.step(v)
+    np.testing.assert_allclose(xb, xa, rtol=0, atol=1e-12)
+    c = cls(m.vertices, m.faces)  # without carry the moments restart: a different step
+    for v in vel[:3]:
+        c.step(v)
+    c.reset(c.positions, m.faces)
+    for v in vel[3:]:
+        xc = c.step(v)
+    assert np.abs(xc - xa).max() > 1e-3
+
+
+def test_carry_must_keep_one_row_per_new_vertex():
+    m = shapes.sphere(1)
+    ls = LargeSteps(m.vertices, m.faces)
+    ls.step(np.ones((m.n_vertices, 3)))
+    with pytest.raises(ValueError, match="carry returned shape"):
+        ls.reset(m.vertices, m.faces, carry=lambda x: x[:-1])
+
+
+def test_remesher_runs_when_due_and_keeps_a_closed_mesh():
+    cam = Camera.default(128)
+    r = Remesher(cam, pixels=4.0, reference=128, every=5)
+    mesh = normalize(shapes.sphere(2))
+    assert r(_rec(0), mesh) is None and r(_rec(4), mesh) is None
+    new = r(_rec(5), mesh)
+    assert new is not None and is_closed(new.faces)
+    # the 162-vertex sphere's edges span about 12 px at 128^2: 4 px edges are more vertices
+    assert new.n_vertices > mesh.n_vertices
+    assert Remesher(cam, until=10)(_rec(20), mesh) is None
+
+
+@pytest.mark.parametrize("bad", [dict(pixels=0.0), dict(every=0), dict(reference=1.5)])
+def test_remesher_refuses_bad_parameters(bad):
+    with pytest.raises(ValueError):
+        Remesher(Camera.default(64), **bad)
