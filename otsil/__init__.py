@@ -6,7 +6,8 @@ silhouette's pixel distribution, lift the per-sample motions to vertex
 velocities, integrate, repeat.
 """
 
-from otsil import data, shapes
+from otsil import data, shapes, targets
+from otsil.boundary import Hybrid, boundary_velocity
 from otsil.camera import Camera, backproject, backprojection_matrices
 from otsil.diffrast import (
     DiffRast,
@@ -81,6 +82,9 @@ __all__ = [
     "Camera",
     "Centroids",
     "DiffRast",
+    "Hybrid",
+    "boundary_velocity",
+    "targets",
     "DualPotentials",
     "Fragments",
     "GradientDescent",

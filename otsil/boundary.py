@@ -66,7 +66,7 @@ def boundary_velocity(
     resolution: int = 256,
     reach: float = 8.0,
     grow: float = 4.0,
-) -> tuple[np.ndarray, int, int]:
+) -> tuple[np.ndarray, int, int, int]:
     """The boundary velocity of the module docstring, per vertex.
 
     Parameters
@@ -89,8 +89,9 @@ def boundary_velocity(
     velocity : ndarray (V, 3)
         World-space vertex velocity (the pseudo-inverse lift of Eq. 10 with
         face means).
-    n_excess, n_deficit : int
-        Excess and deficit pixels at the rendering resolution.
+    n_excess, n_deficit, n_union : int
+        Excess and deficit pixels, and the union of rendered and target
+        pixels, at the rendering resolution (their ratio is 1 − IoU there).
     """
     k = render_factor(camera, resolution)
     pix = Pixels(resolution=(camera.width // k, camera.height // k), average="all")
@@ -119,7 +120,7 @@ def boundary_velocity(
     vec = u.reshape(-1, 2)[rendered.ravel()] * frags.scale
     lift = Pixels._lift(mesh, frags, "all")
     velocity = np.asarray(lift @ vec.ravel()).reshape(-1, 3)
-    return velocity, int(excess.sum()), int(deficit.sum())
+    return velocity, int(excess.sum()), int(deficit.sum()), int((rendered | target).sum())
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,13 @@ class Hybrid(Strategy):
         lifted with the pseudo-inverse).
     resolution, reach, grow
         Of :func:`boundary_velocity`.
+    fade : float
+        The transport's weight is ``min(1, (1 − IoU) / fade)``, with the IoU
+        measured at the boundary term's rendering (0: always 1). Near the
+        target the boundary term alone fits the outline: uniform-mass
+        centroids over-weight the rim, where the surface turns away and its
+        faces crowd in projection, so their transport settles about a pixel
+        off the outline.
     weights, source_cell, relative_blur
         Of the :class:`otsil.strategies.Centroids` transport.
     """
@@ -147,15 +155,16 @@ class Hybrid(Strategy):
     summary: ClassVar[str] = "centroids plus a boundary velocity that carves notches (default)"
     p: ClassVar[int] = 2
     gain: float = 1.0
-    resolution: int = 256
+    resolution: int = 512
     reach: float = 8.0
     grow: float = 4.0
+    fade: float = 0.2
     weights: str = "uniform"
     source_cell: float = 2.0
     relative_blur: float = 0.05
 
     def __post_init__(self):
-        for name in ("gain", "reach", "grow"):
+        for name in ("gain", "reach", "grow", "fade"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a non-negative number, got {value!r}")
@@ -176,7 +185,7 @@ class Hybrid(Strategy):
         self, mesh: Mesh, camera: Camera, target, *, solver: str = "auto", warm_start=None,
         **transport_options,
     ) -> VelocityEstimate:  # fmt: skip
-        """Centroids' transport velocity plus ``gain`` times the boundary velocity."""
+        """The (faded) centroids' transport velocity plus ``gain`` times the boundary velocity."""
         t = Target.coerce(target)
         if t.mask is None:
             raise ValueError("the hybrid strategy needs a target mask, not (points, masses)")
@@ -184,13 +193,15 @@ class Hybrid(Strategy):
             mesh, camera, t, solver=solver, warm_start=warm_start, **transport_options
         )
         t0 = time.perf_counter()
-        v, _, _ = boundary_velocity(
+        v, n_excess, n_deficit, n_union = boundary_velocity(
             mesh, camera, t.mask, resolution=self.resolution, reach=self.reach, grow=self.grow
         )
+        mismatch = (n_excess + n_deficit) / max(n_union, 1)
+        weight = 1.0 if self.fade == 0 else min(1.0, mismatch / self.fade)
         seconds = dict(est.seconds)
         seconds["lift"] = seconds.get("lift", 0.0) + time.perf_counter() - t0
         return VelocityEstimate(
-            velocity=est.velocity + self.gain * v,
+            velocity=weight * est.velocity + self.gain * v,
             cost=est.cost,
             n_samples=est.n_samples,
             n_targets=est.n_targets,

@@ -288,7 +288,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("morph", help="deform SOURCE until its silhouette matches TARGET")
     p.add_argument("source", help="source mesh: a file or a registry name (otsil.data.names())")
     p.add_argument(
-        "target", nargs="?", help="target: a mesh file, a registry name, or a mask image"
+        "target",
+        nargs="?",
+        help="target: a mesh file, a registry name, a mask image, or a hard target "
+        "(star, comb, quadruped, ...: otsil.targets)",
     )
     p.add_argument(
         "--views", help="JSON file of several views (cameras and mask images), instead of TARGET"
@@ -296,8 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--combine", default="rim", help="how views combine: rim, facing or mean")
     p.add_argument(
         "--strategy",
-        default="centroids",
-        help="centroids (default), vertices, pixels (W2, otsil's), pixels-w1 (W1, the paper's) "
+        default="hybrid",
+        help="hybrid (default: centroids plus a boundary velocity, with remeshing), centroids, "
+        "vertices, pixels (W2, otsil's), pixels-w1 (W1, the paper's) "
         "or diffrast (the rasterizer baseline)",
     )
     p.add_argument("--integrator", default="largesteps", help="largesteps, adam or gd")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["iou", "check_mask"]
+__all__ = ["iou", "check_mask", "coverage_holes"]
 
 
 def check_mask(mask, name: str = "mask") -> np.ndarray:
@@ -49,3 +49,31 @@ def iou(a, b) -> float:
     if union == 0:
         return 1.0
     return np.count_nonzero(a & b) / union
+
+
+def coverage_holes(rendered, target, margin: float = 2.0) -> np.ndarray:
+    """Sizes of the holes in the coverage: uncovered target away from its outline.
+
+    The connected components (8-connected) of ``target & ~rendered`` after
+    removing the pixels within ``margin`` pixels of the target's outline
+    (Euclidean distance to the nearest background pixel ≤ ``margin``), largest
+    first. A morph whose silhouette only misses the outline by a pixel or two
+    has none.
+
+    Examples
+    --------
+    >>> t = np.zeros((20, 20), bool); t[2:18, 2:18] = True
+    >>> r = t.copy(); r[8:12, 8:12] = False
+    >>> coverage_holes(r, t).tolist()
+    [16]
+    """
+    from scipy import ndimage as ndi
+
+    r = check_mask(rendered, "rendered mask")
+    t = check_mask(target, "target mask")
+    if r.shape != t.shape:
+        raise ValueError(f"masks differ in shape: {r.shape} vs {t.shape}; render both at one size")
+    inner = ndi.distance_transform_edt(np.pad(t, 1))[1:-1, 1:-1] > margin
+    labels, n = ndi.label(inner & ~r, structure=np.ones((3, 3)))
+    sizes = np.bincount(labels.ravel())[1:] if n else np.zeros(0, dtype=np.int64)
+    return np.sort(sizes)[::-1]

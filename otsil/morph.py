@@ -56,7 +56,7 @@ class MorphResult:
     mesh : Mesh
         The last good mesh.
     snapshots : dict[int, ndarray]
-        Vertex positions (V, 3) at the saved iterations (faces are ``mesh.faces``).
+        Vertex positions (V, 3) at the saved iterations (their faces: :meth:`mesh_at`).
     history : list[IterationRecord]
     target : ndarray (H, W) bool
         The (first view's) target silhouette at the evaluation resolution.
@@ -66,6 +66,10 @@ class MorphResult:
         Why the run ended: ``"iterations"``, ``"target_iou"``, ``"stalled"``,
         ``"interrupted"``, ``"callback"`` or ``"nan"``.
     message : str
+    views : tuple of View
+    faces : dict[int, ndarray]
+        The faces in use from each iteration on: ``{0: start faces}`` and one
+        entry per connectivity change (``morph(refine=...)``).
     """
 
     mesh: Mesh
@@ -76,13 +80,17 @@ class MorphResult:
     stopped: str
     message: str = ""
     views: tuple = ()
+    faces: dict[int, np.ndarray] = field(default_factory=dict)
 
     @property
     def iou(self) -> np.ndarray:
         return np.array([r.iou for r in self.history])
 
     def mesh_at(self, iteration: int) -> Mesh:
-        return Mesh(self.snapshots[iteration], self.mesh.faces)
+        """The mesh saved at ``iteration`` (a key of :attr:`snapshots`), with its faces."""
+        since = [k for k in self.faces if k <= iteration]
+        faces = self.faces[max(since)] if since else self.mesh.faces
+        return Mesh(self.snapshots[iteration], faces)
 
     def rows(self) -> list[dict[str, Any]]:
         return [r.row() for r in self.history]
@@ -167,7 +175,7 @@ def morph(
     source,
     target,
     camera: Camera | None = None,
-    strategy="centroids",
+    strategy="hybrid",
     integrator="largesteps",
     iterations: int = 100,
     *,
@@ -185,6 +193,7 @@ def morph(
     progress: bool = False,
     combine: str = "rim",
     combine_options: dict | None = None,
+    refine="auto",
 ) -> MorphResult:
     """Deform ``source`` until its silhouette matches ``target``.
 
@@ -202,7 +211,8 @@ def morph(
     camera : Camera, optional
         Defaults to :meth:`Camera.default` at ``resolution`` (single view).
     strategy : str or Strategy
-        ``"centroids"`` (default), ``"vertices"``, ``"pixels"`` (W2 with face
+        ``"hybrid"`` (default: centroids plus a boundary velocity,
+        :class:`otsil.boundary.Hybrid`), ``"centroids"``, ``"vertices"``, ``"pixels"`` (W2 with face
         sums, otsil's), ``"pixels-w1"`` (W1 with face means, the paper's), …
     integrator : str
         ``"largesteps"`` (default), ``"adam"``, ``"gd"``.
@@ -233,6 +243,14 @@ def morph(
         :func:`otsil.multiview.combine_velocities`: ``rim_width`` (the rim
         band σ in pixels) and ``fill`` (the groove-filling gain). Checked
         even for one view, where they have no effect.
+    refine : "auto", callable or None
+        Called as ``refine(record, mesh)`` with the last record before every
+        step; a returned mesh (any faces) replaces the current one, the
+        integrator is rebuilt on its faces with its moments carried over
+        (:func:`otsil.remesh.transfer`) and the warm starts are dropped.
+        ``"auto"`` (default): :class:`otsil.schedule.Remesher` on the first
+        view with the default (hybrid) strategy, nothing with any other; None:
+        the faces never change.
 
     Returns
     -------
@@ -254,16 +272,22 @@ def morph(
     strat = make_strategy(strategy, **(strategy_options or {}))
     integ = make_integrator(integrator, mesh.vertices, mesh.faces, **(integrator_options or {}))
     keep, topts = _save_rule(save), transport_options or {}
-    topology = mask_topology(mesh.faces)  # the faces never change: classify them once
+    topology = mask_topology(mesh.faces)  # rebuilt only when the faces change
+    refine = _refiner(refine, strat, views[0].camera)
 
     scores = _scores(mesh, views, topology)
     n_t = sum(int(v.mask.sum()) for v in views)
     history = [IterationRecord(0, float(np.mean(scores)), np.nan, 0, n_t, {}, scores)]
-    snapshots, states = {0: mesh.vertices}, [None] * len(views)
+    snapshots, faces, states = {0: mesh.vertices}, {0: mesh.faces}, [None] * len(views)
     stopped, message, best, since_best = "iterations", "", history[0].iou, 0
     bar = _progress(iterations, progress)
     try:
         for it in range(1, iterations + 1):
+            new = None if refine is None else refine(history[-1], mesh)
+            if new is not None:  # new faces: rebuild what was built on them
+                integ.reset(new.vertices, new.faces, carry=_transfer(mesh, new))
+                mesh, states, topology = new, [None] * len(views), mask_topology(new.faces)
+                faces[it] = mesh.faces
             ests = [
                 strat.velocity(mesh, v.camera, v.target, solver=solver, warm_start=s, **topts)
                 for v, s in zip(views, states, strict=True)
@@ -314,8 +338,28 @@ def morph(
     snapshots[history[-1].iteration] = mesh.vertices
     first = views[0]
     return MorphResult(
-        mesh, snapshots, history, first.mask, first.camera, stopped, message, tuple(views)
+        mesh, snapshots, history, first.mask, first.camera, stopped, message, tuple(views), faces
     )
+
+
+def _refiner(refine, strategy, camera: Camera):
+    """The refine hook of :func:`morph` (``"auto"``: remesh with the hybrid strategy only)."""
+    from otsil.boundary import Hybrid
+    from otsil.schedule import Remesher
+
+    if isinstance(refine, str):
+        if refine != "auto":
+            raise ValueError(f"refine must be 'auto', a callable or None, got {refine!r}")
+        return Remesher(camera) if isinstance(strategy, Hybrid) else None
+    if refine is not None and not callable(refine):
+        raise TypeError(f"refine must be 'auto', a callable or None, got {type(refine).__name__}")
+    return refine
+
+
+def _transfer(old: Mesh, new: Mesh):
+    from otsil.remesh import transfer
+
+    return lambda values: transfer(values, old, new)
 
 
 def _combine_options(options: dict | None) -> dict:

@@ -16,7 +16,7 @@ def _slab():
 def test_no_velocity_when_the_silhouette_is_the_target():
     mesh, cam = _slab(), Camera.default(64)
     mask = rasterize_mask(mesh, cam)
-    v, n_excess, n_deficit = boundary_velocity(mesh, cam, mask, resolution=64)
+    v, n_excess, n_deficit, _ = boundary_velocity(mesh, cam, mask, resolution=64)
     assert n_excess == n_deficit == 0
     assert np.all(v == 0)
 
@@ -29,7 +29,7 @@ def test_excess_below_the_target_moves_up():
     cut = (rows[0] + rows[-1]) // 2
     target = mask.copy()
     target[cut:] = False
-    v, n_excess, _ = boundary_velocity(mesh, cam, target, resolution=64, grow=0.0)
+    v, n_excess, _, _ = boundary_velocity(mesh, cam, target, resolution=64, grow=0.0)
     assert n_excess > 0
     bottom = mesh.vertices[:, 1] < -0.3
     top = mesh.vertices[:, 1] > 0.3
@@ -43,7 +43,7 @@ def test_deficit_beside_the_silhouette_pulls_the_rim_out():
     cols = np.flatnonzero(mask.any(axis=0))
     target = mask.copy()
     target[:, cols[-1] : cols[-1] + 4] |= mask[:, cols[-1] : cols[-1] + 1]  # wider to the right
-    v, _, n_deficit = boundary_velocity(mesh, cam, target, resolution=64, grow=4.0)
+    v, _, n_deficit, _ = boundary_velocity(mesh, cam, target, resolution=64, grow=4.0)
     assert n_deficit > 0
     right = mesh.vertices[:, 0] > 0.55
     left = mesh.vertices[:, 0] < -0.55

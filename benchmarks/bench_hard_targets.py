@@ -1,0 +1,212 @@
+"""Hard targets (thin parts, deep notches): every strategy against the new default.
+
+Sphere and puppet into each target of :mod:`otsil.targets`. Every strategy
+runs 100 iterations at 256² with its own settings and no remeshing (the
+morph as it was before the default changed); the default of
+:func:`otsil.morph` runs 200 iterations at 512². Each run is capped in wall
+time (reported as "timeout", with the figures reached until then). The table
+gives the IoU at 50/100/200, the best IoU, the first iteration reaching 0.9
+and 0.95, CPU seconds per iteration, and the :func:`otsil.quality.mesh_quality`
+measures of the final mesh that do not need a common connectivity
+(self-intersecting pairs, share of faces below 10% of the median face area,
+minimum angles). Filmstrips of the default's runs go to ``docs/images/hard/``.
+
+    OTSIL_DATA_DIR=/work/shared/meshes python benchmarks/bench_hard_targets.py [--quick] [--jobs 2]
+
+``--quick`` runs three targets and the default only (for iterating).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("POT_BACKEND_DISABLE_PYTORCH", "1")
+sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's otsil
+
+from _results import write_section  # noqa: E402
+
+OLD = ("centroids", "vertices", "pixels", "pixels-w1", "diffrast")
+SOURCES = ("sphere", "puppet")
+QUICK_TARGETS = ("star", "quadruped", "letter-m")
+FILMSTRIPS = Path(__file__).resolve().parent.parent / "docs" / "images" / "hard"
+
+
+class _Cap:
+    """Stops a morph once its wall time passes ``seconds`` (a morph callback)."""
+
+    def __init__(self, seconds: float):
+        self.deadline = time.perf_counter() + seconds
+        self.hit = False
+
+    def __call__(self, record, mesh) -> bool:
+        self.hit = time.perf_counter() > self.deadline
+        return self.hit
+
+
+def one_run(source: str, target: str, config: str, cap: float, strip: bool) -> dict:
+    """One morph; returns its row (runs in a worker process)."""
+    import otsil
+    from otsil.quality import angle_quantiles, small_face_share
+    from otsil.targets import target_mask
+
+    size, iters = (512, 200) if config == "default" else (256, 100)
+    mask = target_mask(target, size)
+    kwargs = {} if config == "default" else {"strategy": config, "refine": None}
+    cap_cb = _Cap(cap)
+    c0, w0 = time.process_time(), time.perf_counter()
+    save = (0, 10, 25, 50, 100, 200) if strip else None
+    result = otsil.morph(source, mask, iterations=iters, save=save, callback=cap_cb, **kwargs)
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    iou = result.iou
+    n = len(iou) - 1
+
+    def first(thr):
+        hit = np.flatnonzero(iou >= thr)
+        return int(hit[0]) if hit.size else None
+
+    mesh = result.mesh
+    row = {
+        "source": source,
+        "target": target,
+        "config": config,
+        "size": size,
+        "iters": n,
+        "stopped": "timeout" if cap_cb.hit else result.stopped,
+        "iou": {str(k): float(iou[k]) for k in (50, 100, 200) if k <= n},
+        "best": float(iou.max()),
+        "to90": first(0.9),
+        "to95": first(0.95),
+        "cpu_per_it": cpu / max(n, 1),
+        "wall_per_it": wall / max(n, 1),
+        "faces": mesh.n_faces,
+        "intersections": int(otsil.quality.count_self_intersections(mesh)),
+        "small_faces": float(small_face_share(mesh)),
+        "min_angle": [float(a) for a in angle_quantiles(mesh)],
+    }
+    if strip:
+        _filmstrip(result, FILMSTRIPS / f"{source}-{target}.png")
+    return row
+
+
+def _filmstrip(result, path: Path) -> None:
+    """Target outline and rendered silhouette at a few saved iterations, small PNG."""
+    import matplotlib.pyplot as plt
+
+    from otsil.raster import rasterize_mask
+
+    its = sorted(result.snapshots)
+    frames = [its[0], *[k for k in (10, 25, 50, 100) if k in result.snapshots], its[-1]]
+    fig, axes = plt.subplots(1, len(frames), figsize=(1.3 * len(frames), 1.45), dpi=80)
+    for ax, k in zip(axes, frames, strict=True):
+        mesh = result.mesh_at(k)
+        img = np.zeros((*result.target.shape, 3))
+        img[..., 0] = result.target
+        img[..., 1] = rasterize_mask(mesh, result.camera)
+        ax.imshow(img, interpolation="nearest")
+        ax.set_title(f"{k}", fontsize=7)
+        ax.axis("off")
+    fig.tight_layout(pad=0.2)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _fmt(v, digits=3):
+    if v is None:
+        return "–"
+    return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+
+
+def table(rows: list[dict]) -> str:
+    head = (
+        "| source | target | config | IoU 50 | 100 | 200 | best | it → 0.9 | it → 0.95 | "
+        "CPU s/it | faces | self-int. | faces < 10% med. | min angle q10/q50 (°) | stop |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    )
+    lines = [head]
+    for r in rows:
+        iou = r["iou"]
+        lines.append(
+            f"| {r['source']} | {r['target']} | {r['config']} | {_fmt(iou.get('50'))} | "
+            f"{_fmt(iou.get('100'))} | {_fmt(iou.get('200'))} | {_fmt(r['best'])} | "
+            f"{_fmt(r['to90'])} | {_fmt(r['to95'])} | {r['cpu_per_it']:.3f} | {r['faces']} | "
+            f"{r['intersections']} | {r['small_faces']:.4f} | "
+            f"{r['min_angle'][0]:.1f} / {r['min_angle'][1]:.1f} | {r['stopped']} |"
+        )
+    return "\n".join(lines)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--cap", type=float, default=90.0, help="wall seconds per 256² run")
+    ap.add_argument("--default-cap", type=float, default=240.0, help="wall seconds, 512² run")
+    ap.add_argument("--configs", default=None, help="comma-separated subset of configs")
+    ap.add_argument("--sources", default=",".join(SOURCES), help="comma-separated sources")
+    ap.add_argument("--targets", default=None, help="comma-separated subset of targets")
+    ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    args = ap.parse_args()
+    from otsil.targets import target_names
+
+    targets = QUICK_TARGETS if args.quick else tuple(target_names())
+    if args.targets:
+        targets = tuple(args.targets.split(","))
+    sources = tuple(args.sources.split(","))
+    configs = ("default",) if args.quick else ("default", *OLD)
+    if args.configs:
+        configs = tuple(args.configs.split(","))
+    jobs = [
+        (s, t, c, args.default_cap if c == "default" else args.cap, c == "default")
+        for c in configs
+        for s in sources
+        for t in targets
+    ]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        rows = list(pool.map(one_run, *zip(*jobs, strict=True)))
+    wall = time.perf_counter() - t0
+    for r in rows:
+        print(r["source"], r["target"], r["config"], r["iou"], round(r["best"], 4), r["stopped"])
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    body = _summary(rows, configs, targets, wall, args)
+    write_section("hard-targets", body)
+
+
+def _summary(rows, configs, targets, wall, args) -> str:
+    lines = [
+        "## Hard targets (`bench_hard_targets`)",
+        "",
+        f"Sphere and puppet into {len(targets)} procedural targets of `otsil.targets` "
+        f"({', '.join(targets)}). Old strategies: 100 iterations at 256², no remeshing, "
+        f"{args.cap:.0f} s wall cap per run; `default` (what `otsil.morph` does with no "
+        f"options): 200 iterations at 512², {args.default_cap:.0f} s cap. {args.jobs} runs in "
+        f"parallel; the whole table took {wall / 60:.1f} min wall.",
+        "",
+    ]
+    for source in SOURCES:
+        need = 0.95 if source == "sphere" else 0.93
+        best = [r for r in rows if r["source"] == source and r["config"] == "default"]
+        if best:
+            ok = sum(r["best"] >= need for r in best)
+            worst = min(best, key=lambda r: r["best"])
+            lines.append(
+                f"- {source}, default: best IoU ≥ {need} on {ok} of {len(best)} targets "
+                f"(lowest: {worst['target']} {worst['best']:.3f})."
+            )
+    lines += ["", table(rows)]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
