@@ -68,3 +68,19 @@ def test_hybrid_needs_a_mask():
     mesh, cam = _slab(), Camera.default(32)
     with pytest.raises(ValueError, match="mask"):
         Hybrid().velocity(mesh, cam, (np.array([[1.0, 1.0]]), np.array([1.0])))
+
+
+def test_the_default_morph_reaches_iou_0_9_on_a_quick_hard_target():
+    # the star's thin arms and deep notches at 128^2: transport alone stalls near 0.6
+    from otsil import morph
+
+    r = morph("sphere", "star", resolution=128, iterations=120, target_iou=0.9, save=None)
+    assert r.stopped == "target_iou", r.iou.max()
+    assert len(r.faces) > 1  # it remeshed
+
+
+def test_an_explicit_strategy_keeps_the_faces():
+    from otsil import morph
+
+    r = morph("sphere", "star", "centroids", resolution=64, iterations=12, save=None)
+    assert list(r.faces) == [0]
