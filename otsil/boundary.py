@@ -208,4 +208,5 @@ class Hybrid(Strategy):
             seconds=seconds,
             transport=est.transport,
             samples=est.samples,
+            warm_start=est.warm_start,
         )

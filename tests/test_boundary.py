@@ -82,5 +82,5 @@ def test_the_default_morph_reaches_iou_0_9_on_a_quick_hard_target():
 def test_an_explicit_strategy_keeps_the_faces():
     from otsil import morph
 
-    r = morph("sphere", "star", "centroids", resolution=64, iterations=12, save=None)
+    r = morph("sphere", "star", strategy="centroids", resolution=64, iterations=12, save=None)
     assert list(r.faces) == [0]
