@@ -23,7 +23,7 @@ import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -41,14 +41,18 @@ FILMSTRIPS = Path(__file__).resolve().parent.parent / "docs" / "images" / "hard"
 
 
 class _Cap:
-    """Stops a morph once its wall time passes ``seconds`` (a morph callback)."""
+    """Stops a morph once its CPU time passes ``seconds`` (a morph callback).
+
+    CPU time of the worker process, not wall time: on a machine shared with
+    other jobs the wall time measures the load, not the method.
+    """
 
     def __init__(self, seconds: float):
-        self.deadline = time.perf_counter() + seconds
+        self.deadline = time.process_time() + seconds
         self.hit = False
 
     def __call__(self, record, mesh) -> bool:
-        self.hit = time.perf_counter() > self.deadline
+        self.hit = time.process_time() > self.deadline
         return self.hit
 
 
@@ -149,12 +153,13 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--cap", type=float, default=90.0, help="wall seconds per 256² run")
-    ap.add_argument("--default-cap", type=float, default=240.0, help="wall seconds, 512² run")
+    ap.add_argument("--cap", type=float, default=30.0, help="CPU seconds per 256² run")
+    ap.add_argument("--default-cap", type=float, default=150.0, help="CPU seconds, 512² run")
     ap.add_argument("--configs", default=None, help="comma-separated subset of configs")
     ap.add_argument("--sources", default=",".join(SOURCES), help="comma-separated sources")
     ap.add_argument("--targets", default=None, help="comma-separated subset of targets")
-    ap.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    ap.add_argument("--json", type=Path, default=None, help="append each row here (JSON lines)")
+    ap.add_argument("--from-json", default=None, help="only write the table from these files")
     args = ap.parse_args()
     from otsil.targets import target_names
 
@@ -172,13 +177,25 @@ def main():
         for t in targets
     ]
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        rows = list(pool.map(one_run, *zip(*jobs, strict=True)))
+    if args.from_json:
+        rows = [json.loads(line) for f in args.from_json.split(",") for line in open(f) if line]
+        targets = tuple(dict.fromkeys(r["target"] for r in rows))
+        configs = tuple(dict.fromkeys(r["config"] for r in rows))
+    else:
+        rows = []
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            futures = [pool.submit(one_run, *job) for job in jobs]
+            for fut in as_completed(futures):  # each row kept as it comes
+                r = fut.result()
+                rows.append(r)
+                print(r["source"], r["target"], r["config"], r["iou"], round(r["best"], 4),
+                      r["stopped"], flush=True)  # fmt: skip
+                if args.json:
+                    with open(args.json, "a") as fh:
+                        fh.write(json.dumps(r) + "\n")
+    order = {c: k for k, c in enumerate(configs)}
+    rows.sort(key=lambda r: (r["source"], r["target"], order.get(r["config"], 99)))
     wall = time.perf_counter() - t0
-    for r in rows:
-        print(r["source"], r["target"], r["config"], r["iou"], round(r["best"], 4), r["stopped"])
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=1))
     body = _summary(rows, configs, targets, wall, args)
     write_section("hard-targets", body)
 
@@ -189,9 +206,10 @@ def _summary(rows, configs, targets, wall, args) -> str:
         "",
         f"Sphere and puppet into {len(targets)} procedural targets of `otsil.targets` "
         f"({', '.join(targets)}). Old strategies: 100 iterations at 256², no remeshing, "
-        f"{args.cap:.0f} s wall cap per run; `default` (what `otsil.morph` does with no "
-        f"options): 200 iterations at 512², {args.default_cap:.0f} s cap. {args.jobs} runs in "
-        f"parallel; the whole table took {wall / 60:.1f} min wall.",
+        f"a cap of {args.cap:.0f} CPU s per run; `default` (what `otsil.morph` does with no "
+        f"options: hybrid strategy, remeshing): 200 iterations at 512², a cap of "
+        f"{args.default_cap:.0f} CPU s. Caps are CPU time (the machine was shared), "
+        "a capped run is marked timeout with the figures it reached.",
         "",
     ]
     for source in SOURCES:

@@ -29,10 +29,48 @@ from otsil.raster import mask_topology, rasterize_mask  # noqa: E402
 TARGETS = {"vertices": 0.5, "centroids": 0.5, "pixels": 1.0, "pixels-w1": None, "diffrast": None}
 
 
+def default_rows(iters: int) -> None:
+    """The default (hybrid strategy with remeshing) at 512², CPU seconds per iteration.
+
+    Averaged over the whole run, the remeshing steps included, against the old
+    default (centroids, no remeshing) on the same problems in the same run.
+    """
+    problems = [("sphere", "star"), ("sphere", "quadruped"), ("puppet", "blob")]
+    body = [
+        "## The default at 512², CPU seconds per iteration (issue 17)",
+        "",
+        f"{iters} iterations, mean CPU seconds (`time.process_time`) per iteration over the "
+        "whole run, remeshing included; the old default (centroids, no remeshing) on the same "
+        "problems in the same run. Target: ≤ 0.5 s.",
+        "",
+        "| source → target | default CPU s/it | vertices at the end | IoU | centroids CPU s/it "
+        "| IoU | ratio |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for source, target in problems:
+        out = []
+        for strategy in ("hybrid", "centroids"):
+            c0 = time.process_time()
+            r = otsil.morph(source, target, strategy=strategy, iterations=iters, resolution=512,
+                            save=None)  # fmt: skip
+            out.append(((time.process_time() - c0) / iters, r.mesh.n_vertices, r.iou[-1]))
+            print(source, target, strategy, out[-1], flush=True)
+        (a, n, ia), (b, _, ib) = out
+        body.append(
+            f"| {source} → {target} | {a:.3f} | {n} | {ia:.3f} | {b:.3f} | {ib:.3f} | {a / b:.2f} |"
+        )
+    body += ["", f"Load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores."]
+    write_section("bench_morph_default", "\n".join(body))
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--iters", type=int, default=10)
+    ap.add_argument("--default", action="store_true", help="only the default's rows at 512²")
     args = ap.parse_args()
+    if args.default:
+        default_rows(args.iters)
+        return
     mesh = otsil.normalize(otsil.data.load("armadillo"))
     cam = otsil.Camera.default(1024)
     t = time.perf_counter()
@@ -73,7 +111,7 @@ def main():
         )
     body += [
         "",
-        f"Demo-sized problem (puppet → blob, 512², centroids, 100 iterations): {demo_s:.1f} s "
+        f"Demo-sized problem (puppet → blob, 512², the default, 100 iterations): {demo_s:.1f} s "
         f"end to end (target ≤ 60 s), final IoU {demo.history[-1].iou:.3f}.",
         "",
         f"Stage times are wall clock (the morph's own record): with other processes on the "
