@@ -15,7 +15,8 @@ from scipy.spatial import cKDTree
 from otsil import shapes
 from otsil.camera import Camera
 from otsil.mesh import Mesh, face_areas, face_normals
-from otsil.quality import min_angles, small_face_share
+from otsil.quality import corner_angles, min_angles, small_face_share
+from otsil.raster import rasterize_mask
 from otsil.remesh import RemeshOptions, image_edge_length, remesh, transfer
 
 # --------------------------------------------------------------------------- independent checks
@@ -163,8 +164,8 @@ def _check_remeshed(m, r, target_at, gap_bound):
 def test_remesh_keeps_a_closed_oriented_manifold_near_the_surface(m, n_faces):
     t = _scalar_target(m, n_faces)
     r = remesh(m, t)
-    # vertices lie on the input; faces cut its corners (a box's) by less than a target
-    _check_remeshed(m, r, lambda p: np.full(len(p), t), gap_bound=t)
+    # vertices lie on the input, corners are kept: faces cut its edges by under a target
+    _check_remeshed(m, r, lambda p: np.full(len(p), t), gap_bound=0.75 * t)
 
 
 @settings(max_examples=6, deadline=None, derandomize=True)
@@ -177,7 +178,7 @@ def test_remesh_follows_a_per_vertex_target(m, n_faces, grade):
         return t * (1 + grade * np.clip((p[:, 0] - lo) / (hi - lo), 0, 1))
 
     r = remesh(m, target_at(m.vertices))
-    _check_remeshed(m, r, target_at, gap_bound=t * (1 + grade))
+    _check_remeshed(m, r, target_at, gap_bound=0.75 * t * (1 + grade))
 
 
 def test_remesh_refines_and_coarsens_a_sphere_to_the_target():
@@ -204,6 +205,32 @@ def test_remesh_splits_the_long_faces_of_a_stretched_sphere():
     assert np.percentile(after, 99) < 2 * t
     assert np.percentile(min_angles(r), 5) > 25  # and the new ones are well shaped
     assert np.percentile(min_angles(m), 5) < 10
+
+
+def test_remesh_repairs_a_spike_and_a_collapsed_face():
+    # what a morph leaves: a vertex pulled far out (long slivers) and one pushed onto its
+    # neighbour (faces of almost zero area)
+    s = shapes.sphere(3)
+    v = s.vertices.copy()
+    v[0] *= 4.0
+    ring = s.faces[np.any(s.faces == 5, axis=1)].ravel()
+    v[5] = v[ring[ring != 5][0]] + 1e-9
+    m = Mesh(v, s.faces)
+    assert face_areas(m.vertices, m.faces).min() < 1e-9
+    t = 0.1
+    r = remesh(m, t)
+    _check_remeshed(m, r, lambda p: np.full(len(p), t), gap_bound=0.75 * t)  # the tip is kept
+    assert np.percentile(min_angles(r), 5) > 30  # but for the needle's tip, well shaped
+
+
+def test_remesh_keeps_a_box_corners_unless_told_not_to():
+    m = shapes.box((2.0, 1.0, 0.5), subdivisions=1)
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-0.5, 0.5) for z in (-0.25, 0.25)])
+    assert np.all(cKDTree(m.vertices).query(corners)[0] < 1e-12)  # the box's own layout
+    kept = remesh(m, 0.1)
+    assert np.all(cKDTree(kept.vertices).query(corners)[0] < 1e-12)
+    worn = remesh(m, 0.1, options=RemeshOptions(corner=np.inf))
+    assert np.any(cKDTree(worn.vertices).query(corners)[0] > 1e-3)
 
 
 def test_remesh_is_deterministic():
@@ -253,8 +280,14 @@ def test_remesh_rejects_bad_input():
     two = Mesh(v, np.vstack([m.faces, shift[m.faces]]))
     with pytest.raises(ValueError, match="non-manifold"):
         remesh(two, 0.2)
+    with pytest.raises(ValueError, match="repeat a vertex"):
+        remesh(Mesh(m.vertices, np.vstack([m.faces, [[0, 0, 1]]])), 0.2)
+    with pytest.raises(ValueError, match="belong to no face"):
+        remesh(Mesh(np.vstack([m.vertices, [[5.0, 0, 0]]]), m.faces), 0.2)
     with pytest.raises(ValueError, match="collapse < 1 < split"):
         RemeshOptions(collapse=1.2)
+    with pytest.raises(ValueError, match="corner"):
+        RemeshOptions(corner=0.0)
 
 
 # --------------------------------------------------------------------------- image-space targets
@@ -296,6 +329,17 @@ def test_remesh_to_an_image_target_is_finer_near_the_camera():
     z = cam.to_camera(r.vertices)[:, 2][e].mean(axis=1)
     near, far = length[z < np.percentile(z, 20)], length[z > np.percentile(z, 80)]
     assert np.median(far) > 1.3 * np.median(near)
+
+
+def test_remesh_to_a_few_pixels_keeps_the_silhouette():
+    s = shapes.sphere(3)
+    turn = np.array([[0.8, -0.6, 0], [0.6, 0.8, 0], [0, 0, 1]])
+    m = Mesh((s.vertices * [1.0, 0.3, 0.5]) @ turn.T, s.faces)
+    cam = Camera.default(256)
+    r = remesh(m, image_edge_length(m, cam, 4.0))
+    before, after = rasterize_mask(m, cam), rasterize_mask(r, cam)
+    # only pixels along the outline may change: chords of 4 px cut the rim by a fraction of one
+    assert np.sum(before != after) < 0.01 * before.sum()
 
 
 # --------------------------------------------------------------------------- transfer
@@ -344,7 +388,7 @@ def test_transfer_rejects_bad_input():
 # --------------------------------------------------------------------------- quality measures
 
 
-def test_min_angles_against_the_law_of_cosines():
+def test_corner_and_min_angles_against_the_law_of_cosines():
     rng = np.random.default_rng(0)
     v = rng.normal(size=(30, 3))
     f = rng.permutation(30).reshape(10, 3)
@@ -364,8 +408,8 @@ def test_min_angles_against_the_law_of_cosines():
             )
         )
     )
+    assert np.allclose(np.degrees(corner_angles(v, f)), angles, atol=1e-9)
     assert np.allclose(min_angles(m), angles.min(axis=1), atol=1e-9)
-    assert np.allclose(angles.sum(axis=1), 180.0)
 
 
 def test_small_face_share_counts_faces_below_a_tenth_of_the_median():
