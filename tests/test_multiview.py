@@ -215,7 +215,8 @@ def test_combine_options_reach_the_rim_rule():
     expected = combine_velocities(m, cams, vs, "rim", **options)
     default = combine_velocities(m, cams, vs, "rim")
     assert np.abs(expected - default).max() > 1e-3  # the options matter here
-    kw = dict(iterations=1, normalize=False, integrator="gd", integrator_options={"lr": 1.0})
+    kw = dict(iterations=1, normalize=False, strategy="centroids", integrator="gd")
+    kw["integrator_options"] = {"lr": 1.0}
     r = morph(m, views, combine_options=options, **kw)
     np.testing.assert_allclose(r.mesh.vertices - m.vertices, expected, rtol=1e-9, atol=1e-12)
     with pytest.raises(TypeError, match="rim_widht"):
