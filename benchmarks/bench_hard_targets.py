@@ -204,7 +204,8 @@ def _summary(rows, configs, targets, wall, args) -> str:
     lines = [
         "## Hard targets (`bench_hard_targets`)",
         "",
-        f"Sphere and puppet into {len(targets)} procedural targets of `otsil.targets` "
+        f"{' and '.join(dict.fromkeys(r['source'] for r in rows))} into {len(targets)} "
+        "procedural targets of `otsil.targets` "
         f"({', '.join(targets)}). Old strategies: 100 iterations at 256², no remeshing, "
         f"a cap of {args.cap:.0f} CPU s per run; `default` (what `otsil.morph` does with no "
         f"options: hybrid strategy, remeshing): 200 iterations at 512², a cap of "
@@ -222,6 +223,8 @@ def _summary(rows, configs, targets, wall, args) -> str:
                 f"- {source}, default: best IoU ≥ {need} on {ok} of {len(best)} targets "
                 f"(lowest: {worst['target']} {worst['best']:.3f})."
             )
+    if args.from_json:
+        lines += ["", f"Rows read from {args.from_json} (the runs' own commands: see docs)."]
     lines += ["", table(rows)]
     return "\n".join(lines)
 
