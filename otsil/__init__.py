@@ -26,6 +26,7 @@ _EXPORTS: dict[str, str] = {
     # submodules
     "data": "otsil.data",
     "shapes": "otsil.shapes",
+    "targets": "otsil.targets",
     # camera
     "Camera": "otsil.camera",
     "backproject": "otsil.camera",
@@ -78,6 +79,9 @@ _EXPORTS: dict[str, str] = {
     "Refiner": "otsil.morph",
     "StopRule": "otsil.morph",
     "morph": "otsil.morph",
+    # the boundary velocity and the hybrid strategy
+    "Hybrid": "otsil.boundary",
+    "boundary_velocity": "otsil.boundary",
     # rasterization
     "Fragments": "otsil.raster",
     "MaskTopology": "otsil.raster",
@@ -120,7 +124,7 @@ _EXPORTS: dict[str, str] = {
 }
 
 #: The public names that are submodules themselves.
-_SUBMODULES = frozenset({"data", "shapes"})
+_SUBMODULES = frozenset({"data", "shapes", "targets"})
 
 __all__ = sorted(_EXPORTS)
 

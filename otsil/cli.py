@@ -628,7 +628,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("morph", help="deform SOURCE until its silhouette matches TARGET", **common)
     p.add_argument("source", help="source mesh: a file or a registry name (otsil.data.names())")
     p.add_argument(
-        "target", nargs="?", help="target: a mesh file, a registry name, or a mask image"
+        "target",
+        nargs="?",
+        help="target: a mesh file, a registry name, a mask image, or a hard target "
+        "(star, comb, quadruped, ...: otsil.targets)",
     )
     p.add_argument(
         "--views", help="JSON file of several views (cameras and mask images), instead of TARGET"
@@ -644,10 +647,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--strategy",
-        default="centroids",
+        default="hybrid",
         choices=sorted(STRATEGIES),
         metavar="NAME",
-        help=strategy_help("centroids"),
+        help=strategy_help("hybrid"),
     )
     p.add_argument(
         "--integrator", default="largesteps", choices=sorted(INTEGRATORS), help="integrator"

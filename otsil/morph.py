@@ -143,7 +143,8 @@ def prepare_target(target, camera: Camera | None, resolution, normalize: bool):
     """The target mask and the camera at its resolution.
 
     A mesh (or mesh path / registry name) is rendered once with the camera; a
-    mask array or image file is used as it is, its size setting the resolution.
+    mask array or image file is used as it is, its size setting the resolution;
+    a name of :mod:`otsil.targets` is drawn at the width ``resolution``.
     """
     from otsil.data import resolve_mesh
     from otsil.interop import is_pil_image, mask_from_image
@@ -151,11 +152,15 @@ def prepare_target(target, camera: Camera | None, resolution, normalize: bool):
     from otsil.limits import check_side
     from otsil.metrics import check_target_mask
     from otsil.raster import rasterize
+    from otsil.targets import is_target, target_mask
 
     if _is_image(target):
         target = read_mask(target)
     elif is_pil_image(target):
         target = mask_from_image(target)
+    elif is_target(target):  # a procedural mask, drawn at the width of the camera or resolution
+        width = resolution if np.isscalar(resolution) else resolution[0]
+        target = target_mask(target, camera.resolution[0] if camera is not None else width)
     if isinstance(target, np.ndarray):
         mask = check_target_mask(target, "target mask", camera)  # its size is the camera's
         camera = Camera.default(mask.shape[::-1]) if camera is None else camera
@@ -341,7 +346,7 @@ def morph(
     source,
     target,
     camera: Camera | None = None,
-    strategy="centroids",
+    strategy="hybrid",
     integrator="largesteps",
     iterations: int = 100,
     *,
@@ -359,7 +364,7 @@ def morph(
     progress: bool = False,
     combine: str = "rim",
     combine_options: dict | None = None,
-    refine: Refiner | None = None,
+    refine: Refiner | str | None = "auto",
     dump: str | Path | None = None,
 ) -> MorphResult:
     """Deform ``source`` until its silhouette matches ``target``.
@@ -382,7 +387,8 @@ def morph(
     camera : Camera, optional
         Defaults to :meth:`Camera.default` at ``resolution`` (single view).
     strategy : str, type, or VelocityEstimator
-        A key of :data:`otsil.STRATEGIES` (``"centroids"`` by default,
+        A key of :data:`otsil.STRATEGIES` (``"hybrid"`` by default: centroids
+        plus a boundary velocity, :class:`otsil.boundary.Hybrid`; ``"centroids"``,
         ``"vertices"``, ``"pixels"``, ``"pixels-w1"``, ``"diffrast"``, …), an
         estimator class, or a configured instance; ``strategy_options`` are
         the class's fields.
@@ -415,9 +421,14 @@ def morph(
     combine_options : dict, optional
         ``rim_width`` and ``fill`` of :func:`otsil.multiview.combine_velocities`;
         checked even for one view, where they have no effect.
-    refine : Refiner, optional
+    refine : Refiner, "auto" or None
         Called before every step; may return a mesh with new connectivity
-        (see :class:`Refiner`). ``MorphResult.faces`` records the changes.
+        (see :class:`Refiner`). ``MorphResult.faces`` records the changes; the
+        integrator's moments are carried to the new vertices
+        (:func:`otsil.remesh.transfer`). ``"auto"`` (default):
+        :class:`otsil.schedule.Remesher` on the first view with the hybrid
+        strategy, nothing with any other strategy (so an explicitly chosen
+        strategy runs as it always did); None: the faces never change.
     dump : str or Path, optional
         A folder for one ``iteration_NNNN.npz`` per iteration (see
         :func:`dump_iteration`), for comparing another implementation against
@@ -443,6 +454,7 @@ def morph(
     integ = IntegratorSpec.coerce(integrator, integrator_options).bind(mesh.vertices, mesh.faces)
     keep, dump_dir = _save_rule(save), _dump_folder(dump)
     topology = mask_topology(mesh.faces)  # rebuilt only when the faces change
+    refine = _refiner(refine, estimate.strategy, views[0].camera)
 
     scores = _scores(mesh, views, topology)
     n_t = sum(int(v.mask.sum()) for v in views)
@@ -455,8 +467,8 @@ def morph(
         for it in range(1, stop.iterations + 1):
             new = None if refine is None else _refined(refine(history[-1], mesh))
             if new is not None:  # new connectivity: rebind all that was built on the faces
+                integ.reset(new.vertices, new.faces, carry=_transfer(mesh, new))
                 mesh, warm, topology = new, [None] * len(views), mask_topology(new.faces)
-                integ.reset(mesh.vertices, mesh.faces)
                 faces[it] = mesh.faces
             with solver_failures("the velocity estimate"):
                 est = estimate(mesh, views, warm)
@@ -565,6 +577,27 @@ def _dump_folder(dump) -> Path | None:
         )
     folder.mkdir(parents=True, exist_ok=True)
     return folder
+
+
+def _refiner(refine, strategy, camera: Camera):
+    """The refine hook of :func:`morph` (``"auto"``: remesh with the hybrid strategy only)."""
+    from otsil.boundary import Hybrid
+    from otsil.schedule import Remesher
+
+    if isinstance(refine, str):
+        if refine != "auto":
+            raise ValueError(f"refine must be 'auto', a callable or None, got {refine!r}")
+        return Remesher(camera) if isinstance(strategy, Hybrid) else None
+    if refine is not None and not callable(refine):
+        raise TypeError(f"refine must be 'auto', a callable or None, got {type(refine).__name__}")
+    return refine
+
+
+def _transfer(old: Mesh, new: Mesh):
+    """Carry per-vertex arrays from ``old`` to its remeshed ``new`` (optimiser moments)."""
+    from otsil.remesh import transfer
+
+    return lambda values: transfer(values, old, new)
 
 
 def _refined(mesh) -> Mesh | None:

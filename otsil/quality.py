@@ -39,6 +39,7 @@ __all__ = [
     "small_face_share",
     "corner_angles",
     "min_angles",
+    "angle_quantiles",
 ]
 
 
@@ -125,6 +126,11 @@ def collapsed_share(start: Mesh, final: Mesh, threshold: float = 0.1) -> float:
     if not ok.any():
         return float("nan")
     return float(np.mean(a1[ok] < threshold * a0[ok]))
+
+
+def angle_quantiles(mesh: Mesh, q=(10, 50)) -> np.ndarray:
+    """Percentiles ``q`` of :func:`min_angles` (degrees)."""
+    return np.percentile(min_angles(mesh), q)
 
 
 def edge_length_ratios(start: Mesh, final: Mesh) -> np.ndarray:
