@@ -80,7 +80,7 @@ _EXPORTS: dict[str, str] = {
     "StopRule": "otsil.morph",
     "morph": "otsil.morph",
     # the boundary velocity and the hybrid strategy
-    "Hybrid": "otsil.boundary",
+    "Hybrid": "otsil.strategies",
     "boundary_velocity": "otsil.boundary",
     # rasterization
     "Fragments": "otsil.raster",

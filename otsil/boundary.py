@@ -23,18 +23,14 @@ move. :class:`Hybrid` adds this velocity to that of a transport strategy
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass
-from typing import ClassVar
-
 import numpy as np
 from scipy import ndimage as ndi
 
 from otsil.camera import Camera
 from otsil.mesh import Mesh
-from otsil.strategies import Centroids, Pixels, Strategy, Target, VelocityEstimate
+from otsil.strategies import Pixels
 
-__all__ = ["boundary_velocity", "render_factor", "Hybrid"]
+__all__ = ["boundary_velocity", "render_factor"]
 
 
 def render_factor(camera: Camera, resolution: int) -> int:
@@ -121,92 +117,3 @@ def boundary_velocity(
     lift = Pixels._lift(mesh, frags, "all")
     velocity = np.asarray(lift @ vec.ravel()).reshape(-1, 3)
     return velocity, int(excess.sum()), int(deficit.sum()), int((rendered | target).sum())
-
-
-@dataclass(frozen=True)
-class Hybrid(Strategy):
-    """Transport by centroids plus the boundary velocity (:func:`boundary_velocity`).
-
-    The transport places the mass (global motion, thin parts grown by the
-    flow into uncovered target); the boundary term retracts the outline of
-    covered pixels that are not in the target (notches between legs, gaps
-    between fingers) and closes holes in the coverage, which transport alone
-    leaves (``docs/results.md``, hard targets).
-
-    Parameters
-    ----------
-    gain : float
-        Weight of the boundary velocity (both are in pixels of image motion,
-        lifted with the pseudo-inverse).
-    resolution, reach, grow
-        Of :func:`boundary_velocity`.
-    fade : float
-        The transport's weight is ``min(1, (1 − IoU) / fade)``, with the IoU
-        measured at the boundary term's rendering (0: always 1). Near the
-        target the boundary term alone fits the outline: uniform-mass
-        centroids over-weight the rim, where the surface turns away and its
-        faces crowd in projection, so their transport settles about a pixel
-        off the outline.
-    weights, source_cell, relative_blur
-        Of the :class:`otsil.strategies.Centroids` transport.
-    """
-
-    name: ClassVar[str] = "hybrid"
-    summary: ClassVar[str] = "centroids plus a boundary velocity that carves notches (default)"
-    p: ClassVar[int] = 2
-    gain: float = 1.0
-    resolution: int = 512
-    reach: float = 8.0
-    grow: float = 4.0
-    fade: float = 0.2
-    weights: str = "uniform"
-    source_cell: float = 2.0
-    relative_blur: float = 0.05
-
-    def __post_init__(self):
-        for name in ("gain", "reach", "grow", "fade"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a non-negative number, got {value!r}")
-        if isinstance(self.resolution, bool) or int(self.resolution) != self.resolution:
-            raise ValueError(f"resolution must be an integer, got {self.resolution!r}")
-        if self.resolution < 16:
-            raise ValueError(f"resolution must be at least 16 px, got {self.resolution}")
-
-    def _centroids(self) -> Centroids:
-        return Centroids(
-            weights=self.weights, source_cell=self.source_cell, relative_blur=self.relative_blur
-        )
-
-    def sample(self, mesh: Mesh, camera: Camera):
-        return self._centroids().sample(mesh, camera)
-
-    def velocity(
-        self, mesh: Mesh, camera: Camera, target, *, solver: str = "auto", warm_start=None,
-        **transport_options,
-    ) -> VelocityEstimate:  # fmt: skip
-        """The (faded) centroids' transport velocity plus ``gain`` times the boundary velocity."""
-        t = Target.coerce(target)
-        if t.mask is None:
-            raise ValueError("the hybrid strategy needs a target mask, not (points, masses)")
-        est = self._centroids().velocity(
-            mesh, camera, t, solver=solver, warm_start=warm_start, **transport_options
-        )
-        t0 = time.perf_counter()
-        v, n_excess, n_deficit, n_union = boundary_velocity(
-            mesh, camera, t.mask, resolution=self.resolution, reach=self.reach, grow=self.grow
-        )
-        mismatch = (n_excess + n_deficit) / max(n_union, 1)
-        weight = 1.0 if self.fade == 0 else min(1.0, mismatch / self.fade)
-        seconds = dict(est.seconds)
-        seconds["lift"] = seconds.get("lift", 0.0) + time.perf_counter() - t0
-        return VelocityEstimate(
-            velocity=weight * est.velocity + self.gain * v,
-            cost=est.cost,
-            n_samples=est.n_samples,
-            n_targets=est.n_targets,
-            seconds=seconds,
-            transport=est.transport,
-            samples=est.samples,
-            warm_start=est.warm_start,
-        )

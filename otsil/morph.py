@@ -388,7 +388,7 @@ def morph(
         Defaults to :meth:`Camera.default` at ``resolution`` (single view).
     strategy : str, type, or VelocityEstimator
         A key of :data:`otsil.STRATEGIES` (``"hybrid"`` by default: centroids
-        plus a boundary velocity, :class:`otsil.boundary.Hybrid`; ``"centroids"``,
+        plus a boundary velocity, :class:`otsil.strategies.Hybrid`; ``"centroids"``,
         ``"vertices"``, ``"pixels"``, ``"pixels-w1"``, ``"diffrast"``, …), an
         estimator class, or a configured instance; ``strategy_options`` are
         the class's fields.
@@ -581,8 +581,8 @@ def _dump_folder(dump) -> Path | None:
 
 def _refiner(refine, strategy, camera: Camera):
     """The refine hook of :func:`morph` (``"auto"``: remesh with the hybrid strategy only)."""
-    from otsil.boundary import Hybrid
     from otsil.schedule import Remesher
+    from otsil.strategies import Hybrid
 
     if isinstance(refine, str):
         if refine != "auto":

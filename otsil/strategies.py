@@ -49,6 +49,7 @@ __all__ = [
     "Strategy",
     "Vertices",
     "Centroids",
+    "Hybrid",
     "Pixels",
     "PixelsW1",
     "PixelsW2",
@@ -807,6 +808,97 @@ def _group_rows(*columns: np.ndarray) -> np.ndarray:
     group = np.empty(len(order), dtype=np.int64)
     group[order] = np.cumsum(new) - 1
     return group
+
+
+@dataclass(frozen=True)
+class Hybrid(Strategy):
+    """Transport by centroids plus the boundary velocity (:func:`boundary_velocity`).
+
+    The transport places the mass (global motion, thin parts grown by the
+    flow into uncovered target); the boundary term retracts the outline of
+    covered pixels that are not in the target (notches between legs, gaps
+    between fingers) and closes holes in the coverage, which transport alone
+    leaves (``docs/results.md``, hard targets).
+
+    Parameters
+    ----------
+    gain : float
+        Weight of the boundary velocity (both are in pixels of image motion,
+        lifted with the pseudo-inverse).
+    resolution, reach, grow
+        Of :func:`boundary_velocity`.
+    fade : float
+        The transport's weight is ``min(1, (1 − IoU) / fade)``, with the IoU
+        measured at the boundary term's rendering (0: always 1). Near the
+        target the boundary term alone fits the outline: uniform-mass
+        centroids over-weight the rim, where the surface turns away and its
+        faces crowd in projection, so their transport settles about a pixel
+        off the outline.
+    weights, source_cell, relative_blur
+        Of the :class:`Centroids` transport.
+    """
+
+    name: ClassVar[str] = "hybrid"
+    summary: ClassVar[str] = "centroids plus a boundary velocity that carves notches (default)"
+    p: ClassVar[int] = 2
+    gain: float = 1.0
+    resolution: int = 512
+    reach: float = 8.0
+    grow: float = 4.0
+    fade: float = 0.2
+    weights: str = "uniform"
+    source_cell: float = 2.0
+    relative_blur: float = 0.05
+
+    def __post_init__(self):
+        for name in ("gain", "reach", "grow", "fade"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a non-negative number, got {value!r}")
+        if isinstance(self.resolution, bool) or int(self.resolution) != self.resolution:
+            raise ValueError(f"resolution must be an integer, got {self.resolution!r}")
+        if self.resolution < 16:
+            raise ValueError(f"resolution must be at least 16 px, got {self.resolution}")
+
+    def _centroids(self) -> Centroids:
+        return Centroids(
+            weights=self.weights, source_cell=self.source_cell, relative_blur=self.relative_blur
+        )
+
+    def sample(self, mesh: Mesh, camera: Camera):
+        return self._centroids().sample(mesh, camera)
+
+    def velocity(
+        self, mesh: Mesh, camera: Camera, target, *, solver: str = "auto", warm_start=None,
+        **transport_options,
+    ) -> VelocityEstimate:  # fmt: skip
+        """The (faded) centroids' transport velocity plus ``gain`` times the boundary velocity."""
+        t = Target.coerce(target)
+        if t.mask is None:
+            raise ValueError("the hybrid strategy needs a target mask, not (points, masses)")
+        est = self._centroids().velocity(
+            mesh, camera, t, solver=solver, warm_start=warm_start, **transport_options
+        )
+        from otsil.boundary import boundary_velocity  # it builds on Pixels' lift
+
+        t0 = time.perf_counter()
+        v, n_excess, n_deficit, n_union = boundary_velocity(
+            mesh, camera, t.mask, resolution=self.resolution, reach=self.reach, grow=self.grow
+        )
+        mismatch = (n_excess + n_deficit) / max(n_union, 1)
+        weight = 1.0 if self.fade == 0 else min(1.0, mismatch / self.fade)
+        seconds = dict(est.seconds)
+        seconds["lift"] = seconds.get("lift", 0.0) + time.perf_counter() - t0
+        return VelocityEstimate(
+            velocity=weight * est.velocity + self.gain * v,
+            cost=est.cost,
+            n_samples=est.n_samples,
+            n_targets=est.n_targets,
+            seconds=seconds,
+            transport=est.transport,
+            samples=est.samples,
+            warm_start=est.warm_start,
+        )
 
 
 def make_strategy(strategy, **params) -> VelocityEstimator:

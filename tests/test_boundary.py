@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from otsil import Camera, shapes
-from otsil.boundary import Hybrid, boundary_velocity, render_factor
+from otsil.boundary import boundary_velocity, render_factor
 from otsil.raster import rasterize_mask
+from otsil.strategies import Hybrid
 
 
 def _slab():
