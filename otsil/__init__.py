@@ -51,6 +51,7 @@ from otsil.raster import (
     rasterize_mask,
     rasterize_screen,
 )
+from otsil.remesh import RemeshOptions, image_edge_length, remesh, transfer
 from otsil.strategies import (
     STRATEGIES,
     Centroids,
@@ -98,6 +99,7 @@ __all__ = [
     "PixelsW2",
     "Raster",
     "Refiner",
+    "RemeshOptions",
     "STRATEGIES",
     "Samples",
     "StopRule",
@@ -123,6 +125,7 @@ __all__ = [
     "edges",
     "face_areas",
     "face_normals",
+    "image_edge_length",
     "image_velocity",
     "iou",
     "large_steps_matrix",
@@ -140,10 +143,12 @@ __all__ = [
     "mask_topology",
     "MaskTopology",
     "read_mask",
+    "remesh",
     "save_mesh",
     "shapes",
     "silhouette_loss_and_gradient",
     "subdivide",
+    "transfer",
     "transport",
     "transport_w1",
     "uniform_laplacian",
