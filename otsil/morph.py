@@ -369,7 +369,9 @@ def morph(
     camera : Camera, optional
         Defaults to :meth:`Camera.default` at ``resolution`` (single view).
     strategy : str, type, or VelocityEstimator
-        A key of :data:`otsil.STRATEGIES` (``"centroids"`` by default,
+        A key of :data:`otsil.STRATEGIES` (``"centroids"`` by default; with
+        several views and the strategy, integrator and refinement at their
+        defaults, the find-refine-carve phases of :func:`otsil.carving.carve_views`;
         ``"vertices"``, ``"pixels"``, ``"pixels-w1"``, ``"diffrast"``, …), an
         estimator class, or a configured instance; ``strategy_options`` are
         the class's fields.
@@ -423,6 +425,16 @@ def morph(
     mesh = source if isinstance(source, Mesh) else resolve_mesh(source)
     mesh = normalize_mesh(mesh) if normalize else mesh
     views = prepare_views(target, camera, resolution, normalize)
+    if _uses_carving_schedule(views, strategy, integrator, refine, strategy_options,
+                              integrator_options, dump):  # fmt: skip
+        from otsil.carving import carve_views
+
+        return carve_views(
+            mesh, [(v.camera, v.mask) for v in views], iterations, target_iou=target_iou,
+            patience=patience, min_delta=min_delta, save=save, callback=callback, solver=solver,
+            transport_options=transport_options, progress=progress, combine=combine,
+            combine_options=combine_options,
+        )  # fmt: skip
     estimate = Estimation(
         make_strategy(strategy, **(strategy_options or {})), solver,
         dict(transport_options or {}), combine, _combine_options(combine_options),
@@ -478,6 +490,24 @@ def morph(
     return MorphResult(
         mesh, snapshots, history, first.mask, first.camera, stopped, message, tuple(views), faces
     )
+
+
+def _uses_carving_schedule(
+    views, strategy, integrator, refine, strategy_options, integrator_options, dump
+) -> bool:
+    """Whether :func:`morph` runs the multi-view default, :func:`otsil.carving.carve_views`.
+
+    It does with several views when the strategy, integrator and refinement
+    are left at their defaults, with no options for them and no dump (the
+    schedule runs several strategies and integrators, one after the other).
+    """
+    return (
+        len(views) > 1
+        and isinstance(strategy, str) and strategy == "centroids"
+        and isinstance(integrator, str) and integrator == "largesteps"
+        and refine is None and not strategy_options and not integrator_options
+        and dump is None
+    )  # fmt: skip
 
 
 def dump_iteration(path: str | Path, mesh: Mesh, estimate: StepEstimate, new_vertices, integrator):

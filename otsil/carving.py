@@ -1,0 +1,210 @@
+"""Shape from several silhouettes without hand tuning: find the shape, refine, then carve.
+
+A sphere morphed by several calibrated views first needs large, smooth steps
+to find the overall shape (Large Steps, λ = 19, on the coarse start mesh);
+then enough vertices that each view's outline can bend into its details; then
+a boundary-local velocity that carves the notches the global transport leaves
+webbed between the views (otsil's W2 pixel strategy with a small λ and a weak
+groove fill of the ``"rim"`` rule, :func:`otsil.multiview.combine_velocities`).
+:func:`carve_views` runs those three phases as successive :func:`otsil.morph`
+runs in one iteration budget. Nothing is chosen per model: a phase ends when
+its mean IoU over the views has stopped rising (the :class:`otsil.StopRule`
+plateau, ``patience`` and ``min_delta``) or its share of the budget is spent,
+and the refined mesh's edges are set in image space (about ``edge_pixels``
+pixels in the view that sees them largest, :func:`otsil.remesh.image_edge_length`),
+so the vertex count follows the views' resolution and the object's size in
+them. :func:`otsil.morph` uses it when it is given several views and its
+strategy, integrator and refinement are left at their defaults. The phases'
+settings come from the shape-from-silhouettes experiment's schedule; what
+was measured with them: ``docs/results.md`` (several views with the defaults).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from otsil.mesh import Mesh
+
+__all__ = ["Phase", "CarvingSchedule", "DEFAULT_PHASES", "carve_views", "refine_for_views"]
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One phase of a :class:`CarvingSchedule`: a strategy and Large Steps' settings.
+
+    Attributes
+    ----------
+    name : str
+    strategy : str
+        A key of :data:`otsil.STRATEGIES`.
+    strategy_options : dict
+    lr, lambda_ : float
+        Large Steps' step size and smoothing weight (:class:`otsil.LargeSteps`).
+    fill : float
+        Groove-filling gain of the ``"rim"`` rule (``combine_options["fill"]``).
+    refine : bool
+        Remesh to the image-space edge length before the phase starts.
+    share : float
+        Largest share of the whole iteration budget the phase may take (the
+        last phase takes what is left).
+    """
+
+    name: str
+    strategy: str
+    strategy_options: dict = field(default_factory=dict)
+    lr: float = 0.3
+    lambda_: float = 19.0
+    fill: float = 1.0
+    refine: bool = False
+    share: float = 1.0
+
+
+#: Find the shape on the start mesh; refine and add the detail; refine again and carve.
+DEFAULT_PHASES = (
+    Phase("shape", "centroids", {"weights": "area"}, lr=0.3, share=0.3),
+    Phase("detail", "centroids", {"weights": "area"}, lr=0.1, lambda_=5.5, refine=True, share=0.3),
+    Phase("carve", "pixels", {"resolution": None}, lr=0.03, lambda_=5.5, fill=0.5, refine=True),
+)
+
+
+@dataclass(frozen=True)
+class CarvingSchedule:
+    """How :func:`carve_views` moves from phase to phase.
+
+    Attributes
+    ----------
+    phases : tuple of Phase
+    edge_pixels : float
+        Edge length of a refined mesh in pixels, in the view where the edge
+        projects longest.
+    patience, min_delta : int, float
+        A phase's pass (not the last phase's) ends when the mean IoU has not
+        risen by more than ``min_delta`` for ``patience`` iterations.
+    """
+
+    phases: tuple[Phase, ...] = DEFAULT_PHASES
+    edge_pixels: float = 3.0
+    patience: int = 12
+    min_delta: float = 1e-3
+
+    def __post_init__(self):
+        if not self.phases:
+            raise ValueError("a carving schedule needs at least one phase")
+        if not (np.isfinite(self.edge_pixels) and self.edge_pixels > 0):
+            raise ValueError(f"edge_pixels must be a positive number, got {self.edge_pixels!r}")
+        p = self.patience
+        if isinstance(p, bool) or int(p) != p or p < 1:
+            raise ValueError(f"patience must be a positive integer, got {self.patience!r}")
+
+
+def refine_for_views(mesh: Mesh, cameras: Sequence, edge_pixels: float) -> Mesh:
+    """``mesh`` remeshed isotropically so its edges project to about ``edge_pixels`` pixels.
+
+    The per-vertex target is the smallest over the cameras of
+    :func:`otsil.remesh.image_edge_length`: the view that sees a part largest
+    sets its resolution.
+    """
+    from otsil.remesh import image_edge_length, remesh
+
+    lengths = np.min([image_edge_length(mesh, c, edge_pixels) for c in cameras], axis=0)
+    return remesh(mesh, lengths)
+
+
+def carve_views(
+    mesh: Mesh,
+    views: Sequence,
+    iterations: int,
+    *,
+    schedule: CarvingSchedule = CarvingSchedule(),
+    target_iou: float | None = None,
+    patience: int | None = None,
+    min_delta: float = 1e-4,
+    save=(0, 10, 25, 50, 100, 200),
+    callback: Callable | None = None,
+    solver: str = "auto",
+    transport_options: dict | None = None,
+    progress: bool = False,
+    combine: str = "rim",
+    combine_options: dict | None = None,
+):
+    """Morph ``mesh`` into several views through the :class:`CarvingSchedule`'s phases.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        The start mesh, already in the views' frame (not normalised here).
+    views : list of (Camera, mask) pairs
+        As :func:`otsil.morph` takes them.
+    iterations : int
+        The budget of steps over all phases.
+    target_iou, patience, min_delta, save, callback, solver, transport_options, progress
+        As in :func:`otsil.morph`, over the whole run (iterations numbered
+        across the phases); the stop rules apply to the last phase, and
+        ``target_iou`` and ``callback`` to every phase.
+    combine, combine_options
+        The combination rule; ``combine_options["fill"]`` overrides every
+        phase's groove-filling gain.
+
+    Returns
+    -------
+    MorphResult
+        One history over the phases (each phase's iteration 0 dropped after
+        the first); ``faces`` records the remeshings.
+    """
+    from otsil.morph import MorphResult, _save_rule
+
+    keep = _save_rule(save)
+    history, snapshots, faces = [], {0: mesh.vertices}, {0: mesh.faces}
+    stopped, message, result = "iterations", "", None
+    done = 0
+    cams = [c for c, _ in views]
+    for k, phase in enumerate(schedule.phases):
+        last = k == len(schedule.phases) - 1
+        share = iterations if last else max(1, round(phase.share * iterations))
+        end = min(iterations, done + share)
+        if done >= end and result is not None:
+            break
+        if phase.refine and done > 0:
+            mesh = refine_for_views(mesh, cams, schedule.edge_pixels)
+            faces[done + 1] = mesh.faces
+        result = _run_phase(mesh, views, phase, end - done, done, last, schedule, keep,
+                            snapshots, callback, target_iou, patience, min_delta, solver,
+                            transport_options, progress, combine, combine_options)  # fmt: skip
+        recs = result.history if not history else result.history[1:]
+        history += [replace(r, iteration=r.iteration + done) for r in recs]
+        mesh, done = result.mesh, done + result.history[-1].iteration
+        stopped, message = result.stopped, result.message
+        if stopped in ("target_iou", "callback", "interrupted", "nan") or done >= iterations:
+            break
+    snapshots[history[-1].iteration] = mesh.vertices
+    first = result.views[0]
+    return MorphResult(
+        mesh, snapshots, history, first.mask, first.camera, stopped, message, result.views, faces
+    )
+
+
+def _run_phase(mesh, views, phase, budget, offset, last, schedule, keep, snapshots, callback,
+               target_iou, patience, min_delta, solver, transport_options, progress, combine,
+               combine_options):  # fmt: skip
+    """One :func:`otsil.morph` run of ``phase``, numbering its iterations from ``offset``."""
+    from otsil.morph import morph
+
+    def hook(record, m):
+        it = record.iteration + offset
+        if keep(it):
+            snapshots[it] = m.vertices
+        return callback is not None and bool(callback(replace(record, iteration=it), m))
+
+    return morph(
+        mesh, list(views), strategy=phase.strategy, strategy_options=phase.strategy_options,
+        integrator="largesteps", integrator_options={"lr": phase.lr, "lambda_": phase.lambda_},
+        iterations=budget, normalize=False, target_iou=target_iou,
+        patience=patience if last else schedule.patience,
+        min_delta=min_delta if last else schedule.min_delta,
+        save=None, callback=hook, solver=solver, transport_options=transport_options,
+        progress=progress, combine=combine,
+        combine_options={"fill": phase.fill, **(combine_options or {})}, refine=None,
+    )  # fmt: skip
