@@ -177,8 +177,8 @@ def carve_views(
         history += [replace(r, iteration=r.iteration + done) for r in recs]
         mesh, done = result.mesh, done + result.history[-1].iteration
         stopped, message = result.stopped, result.message
-        if stopped in ("target_iou", "callback", "interrupted", "nan") or done >= iterations:
-            break
+        if stopped not in ("iterations", "stalled") or done >= iterations:
+            break  # reached the target, stopped by the caller, diverged or failed
     snapshots[history[-1].iteration] = mesh.vertices
     first = result.views[0]
     return MorphResult(
