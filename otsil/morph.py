@@ -322,8 +322,14 @@ class Estimation:
     combine: str = "rim"
     combine_options: Mapping[str, Any] = field(default_factory=dict)
 
-    def __call__(self, mesh: Mesh, views: Sequence, warm_starts: Sequence) -> StepEstimate:
-        """Estimate each view's velocity (warm-started) and combine them per vertex."""
+    def __call__(
+        self, mesh: Mesh, views: Sequence, warm_starts: Sequence, masks: Sequence | None = None
+    ) -> StepEstimate:
+        """Estimate each view's velocity (warm-started) and combine them per vertex.
+
+        ``masks``: the mesh's silhouette in each view when already rendered (the
+        loop's IoU of the last step), so the combination does not render it again.
+        """
         from otsil.multiview import combine_velocities
 
         ests = tuple(
@@ -336,7 +342,7 @@ class Estimation:
         t0 = time.perf_counter()
         velocity = combine_velocities(
             mesh, [v.camera for v in views], [e.velocity for e in ests], self.combine,
-            **self.combine_options,
+            masks=masks, **self.combine_options,
         )  # fmt: skip
         seconds = {**_sum_seconds(ests), "combine": time.perf_counter() - t0}
         return StepEstimate(velocity, ests, seconds)
@@ -468,7 +474,7 @@ def morph(
     topology = mask_topology(mesh.faces)  # rebuilt only when the faces change
     refine = _refiner(refine, estimate.strategy, views[0].camera)
 
-    scores = _scores(mesh, views, topology)
+    scores, masks = _scores(mesh, views, topology)
     n_t = sum(int(v.mask.sum()) for v in views)
     history = [IterationRecord(0, float(np.mean(scores)), np.nan, 0, n_t, {}, scores)]
     snapshots, faces, warm = {0: mesh.vertices}, {0: mesh.faces}, [None] * len(views)
@@ -481,9 +487,10 @@ def morph(
             if new is not None:  # new connectivity: rebind all that was built on the faces
                 integ.reset(new.vertices, new.faces, carry=_transfer(mesh, new))
                 mesh, warm, topology = new, [None] * len(views), mask_topology(new.faces)
+                masks = None
                 faces[it] = mesh.faces
             with solver_failures("the velocity estimate"):
-                est = estimate(mesh, views, warm)
+                est = estimate(mesh, views, warm, masks)
             t0 = time.perf_counter()
             with solver_failures("the integrator's step"):
                 x = integ.step(est.velocity) if np.all(np.isfinite(est.velocity)) else est.velocity
@@ -493,7 +500,8 @@ def morph(
             _check_diverged(x, extent)
             t2 = time.perf_counter()
             moved = mesh.with_vertices(x)
-            scores = _scores(moved, views, topology)  # may find vertices behind a camera
+            # may find vertices behind a camera; the masks serve the next step's combination
+            scores, masks = _scores(moved, views, topology)
             mesh, warm = moved, est.warm_starts
             secs = {**est.seconds, "integrate": t1 - t0, "evaluate": time.perf_counter() - t2}
             rec = IterationRecord(it, float(np.mean(scores)), *est.totals(), secs, scores)
@@ -649,12 +657,13 @@ def _combine_options(options: dict | None) -> dict:
     return options
 
 
-def _scores(mesh: Mesh, views, topology) -> tuple[float, ...]:
-    """IoU per view; ``topology`` is :func:`otsil.raster.mask_topology` of the faces."""
+def _scores(mesh: Mesh, views, topology) -> tuple[tuple[float, ...], list[np.ndarray]]:
+    """IoU per view and the mesh's masks; ``topology``: :func:`otsil.raster.mask_topology`."""
     from otsil.metrics import iou
     from otsil.raster import rasterize_mask
 
-    return tuple(iou(rasterize_mask(mesh, v.camera, topology=topology), v.mask) for v in views)
+    masks = [rasterize_mask(mesh, v.camera, topology=topology) for v in views]
+    return tuple(iou(m, v.mask) for m, v in zip(masks, views, strict=True)), masks
 
 
 def _sum_seconds(estimates) -> dict[str, float]:

@@ -93,7 +93,7 @@ def groove_fill(mesh: Mesh) -> np.ndarray:
     return np.maximum(height, 0.0)[:, None] * n
 
 
-def rim_distance(mesh: Mesh, camera: Camera, *, topology=None) -> np.ndarray:
+def rim_distance(mesh: Mesh, camera: Camera, *, topology=None, mask=None) -> np.ndarray:
     """Distance in pixels (V,) from each projected vertex to the boundary of the mesh's silhouette.
 
     The silhouette is the mesh's own rendered mask under ``camera``; inside it
@@ -104,7 +104,8 @@ def rim_distance(mesh: Mesh, camera: Camera, *, topology=None) -> np.ndarray:
     Small values mark the vertices that shape this view's silhouette: visible
     contour-generator vertices, not occluded ones or folds inside the outline.
     ``topology`` is :func:`otsil.raster.mask_topology` of the faces (computed
-    when None).
+    when None); ``mask``, when given, is the mesh's silhouette under ``camera``
+    already rendered (:func:`otsil.raster.rasterize_mask`), so it is not rendered again.
 
     The transforms run on the smallest window holding the silhouette and the
     projected vertices, one pixel wider where the image allows: the same
@@ -116,7 +117,8 @@ def rim_distance(mesh: Mesh, camera: Camera, *, topology=None) -> np.ndarray:
 
     from otsil.raster import rasterize_mask
 
-    mask = rasterize_mask(mesh, camera, topology=topology)
+    if mask is None:
+        mask = rasterize_mask(mesh, camera, topology=topology)
     if not mask.any():
         return np.full(mesh.n_vertices, np.inf)
     uv, _ = camera.project(mesh.vertices)
@@ -139,7 +141,11 @@ def rim_distance(mesh: Mesh, camera: Camera, *, topology=None) -> np.ndarray:
 
 
 def view_weights(
-    mesh: Mesh, cameras: Sequence[Camera], rule: str = "rim", rim_width: float = RIM_WIDTH
+    mesh: Mesh,
+    cameras: Sequence[Camera],
+    rule: str = "rim",
+    rim_width: float = RIM_WIDTH,
+    masks: Sequence[np.ndarray] | None = None,
 ) -> np.ndarray:
     """Per-view, per-vertex weights (K, V) for :func:`combine_velocities`.
 
@@ -155,6 +161,9 @@ def view_weights(
     unit normal n seen along the unit ray d: close to 1 where the vertex lies
     on the view's contour generator, ``RIM_FLOOR`` where it faces the camera.
     It cannot tell a visible rim from an occluded one or a fold.
+
+    ``masks`` (the ``"rim"`` rule only): the mesh's silhouette in each view,
+    already rendered, passed on to :func:`rim_distance`.
     """
     if rule not in COMBINE_RULES:
         raise ValueError(f"rule must be one of {COMBINE_RULES}, got {rule!r}")
@@ -169,7 +178,9 @@ def view_weights(
         topology = mask_topology(mesh.faces)
         w = np.empty((k, mesh.n_vertices))
         for i, cam in enumerate(cameras):
-            w[i] = np.exp(-((rim_distance(mesh, cam, topology=topology) / rim_width) ** 2))
+            m = None if masks is None else masks[i]
+            d = rim_distance(mesh, cam, topology=topology, mask=m)
+            w[i] = np.exp(-((d / rim_width) ** 2))
         return w
     n = vertex_normals(mesh)
     w = np.empty((k, mesh.n_vertices))
@@ -191,12 +202,14 @@ def combine_velocities(
     rule: str = "rim",
     fill: float = GROOVE_FILL,
     rim_width: float = RIM_WIDTH,
+    masks: Sequence[np.ndarray] | None = None,
 ) -> np.ndarray:
     """Combine the views' per-vertex velocities (K of shape (V, 3)) into one (V, 3).
 
     With one view the velocity is returned unchanged, whatever the rule.
     ``rim_width`` (σ in pixels) and ``fill`` (the groove-filling gain β) are
-    the ``"rim"`` rule's options; the other rules ignore them.
+    the ``"rim"`` rule's options; the other rules ignore them. ``masks``: the
+    mesh's silhouette in each view when already rendered (see :func:`view_weights`).
 
     - ``"mean"``: the plain average ``Σₖ vₖ / K``.
     - ``"facing"``: the average weighted by :func:`view_weights` (``"facing"``),
@@ -226,7 +239,7 @@ def combine_velocities(
         return velocities[0]
     if not fill >= 0:
         raise ValueError(f"fill must be non-negative (0 turns groove filling off), got {fill}")
-    w = view_weights(mesh, cameras, rule, rim_width=rim_width)
+    w = view_weights(mesh, cameras, rule, rim_width=rim_width, masks=masks)
     v = np.stack(velocities)
     if rule != "rim":
         return np.einsum("kv,kvj->vj", w, v) / w.sum(axis=0)[:, None]

@@ -223,3 +223,64 @@ def test_combine_options_reach_the_rim_rule():
         morph(m, views, combine_options={"rim_widht": 4.0}, **kw)
     with pytest.raises(ValueError, match="fill"):
         morph(m, views, combine_options={"fill": -1.0}, **kw)
+
+
+def _three_views():
+    box = Mesh(shapes.box().vertices * [1.4, 0.7, 0.9], shapes.box().faces)
+    cams = ring_cameras(3, resolution=48, elevation=10.0)
+    return [(c, rasterize(box, c).mask) for c in cams]
+
+
+def test_each_view_is_rasterized_once_per_iteration(monkeypatch):
+    # the IoU after a step and the rim weights of the next step share one mask per view
+    import otsil.raster as raster
+
+    calls = []
+    real = raster.rasterize_mask_screen
+
+    def counting(uv, faces, shape, **kw):
+        calls.append(shape)
+        return real(uv, faces, shape, **kw)
+
+    monkeypatch.setattr(raster, "rasterize_mask_screen", counting)
+    views, n = _three_views(), 4
+    kw = dict(iterations=n, strategy="centroids", refine=None, save=None)
+    r = morph(shapes.sphere(2), views, **kw)
+    assert r.stopped == "iterations"
+    # one mask per view at the start and after each step; none rendered again for the weights
+    assert len(calls) == len(views) * (n + 1), len(calls)
+    assert all(r.seconds["combine"] > 0 for r in r.history[1:])
+
+
+def test_shared_masks_change_nothing_and_are_dropped_with_new_faces(monkeypatch):
+    # independent: the same run with every rim weight rendered afresh; a refiner that
+    # shrinks the mesh at iteration 2 makes a stale mask (the old shape's) give other weights
+    import otsil.multiview as mv
+
+    views = _three_views()
+
+    def shrink(record, mesh):
+        return Mesh(0.8 * mesh.vertices, mesh.faces) if record.iteration == 1 else None
+
+    kw = dict(iterations=4, strategy="centroids", refine=shrink, save=None)
+    shared = morph(shapes.sphere(2), views, **kw)
+    real = mv.rim_distance
+    monkeypatch.setattr(mv, "rim_distance", lambda m, c, *, topology=None, mask=None: real(
+        m, c, topology=topology))  # fmt: skip
+    fresh = morph(shapes.sphere(2), views, **kw)
+    np.testing.assert_array_equal(shared.mesh.vertices, fresh.mesh.vertices)
+    assert [r.iou for r in shared.history] == [r.iou for r in fresh.history]
+
+
+def test_combine_with_given_masks_equals_rendering_them():
+    from otsil.raster import rasterize_mask
+
+    m = shapes.sphere(2)
+    cams = ring_cameras(3, resolution=64)
+    rng = np.random.default_rng(0)
+    vs = [rng.normal(size=m.vertices.shape) for _ in cams]
+    masks = [rasterize_mask(m, c) for c in cams]
+    expected = combine_velocities(m, cams, vs, "rim")
+    np.testing.assert_array_equal(combine_velocities(m, cams, vs, "rim", masks=masks), expected)
+    wrong = [np.zeros_like(masks[0])] + masks[1:]  # a different mask does change the weights
+    assert np.abs(combine_velocities(m, cams, vs, "rim", masks=wrong) - expected).max() > 1e-6
