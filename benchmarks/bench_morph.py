@@ -7,11 +7,16 @@ iterations) end to end. The ratio column compares an iteration with one
 the evaluation stage is one `rasterize_mask` (the morph's IoU), also timed.
 
     OTSIL_DATA_DIR=../shared/meshes python benchmarks/bench_morph.py [--iters 10]
+
+``--ab '{"inner_stall": 0.2}' --strategies centroids`` runs the loop with and
+without those transport options in one process, interleaved, and prints
+CPU seconds per iteration and IoUs (nothing is written).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
 
@@ -63,13 +68,46 @@ def default_rows(iters: int) -> None:
     write_section("bench_morph_default", "\n".join(body))
 
 
+def ab_rows(iters: int, options: dict, strategies: list[str], rounds: int = 1) -> None:
+    """The loop with and without extra transport ``options``, interleaved in this process.
+
+    Armadillo → Suzanne at 1024², every strategy's options at their defaults
+    otherwise, no remeshing; CPU seconds (``time.process_time``) per iteration
+    over the whole run and the median wall transport stage, and the IoU at
+    iterations 10, 25, 50 (and ``iters``). Printed, not written to RESULTS.md.
+    """
+    marks = [k for k in (10, 25, 50, 100, 200) if k <= iters]
+    for rnd in range(rounds):
+        for strategy in strategies:
+            out = {}
+            for name in ("A", "B") if rnd % 2 == 0 else ("B", "A"):
+                extra = options if name == "B" else {}
+                c0 = time.process_time()
+                r = otsil.morph("armadillo", "suzanne", strategy=strategy, iterations=iters,
+                                save=None, refine=None, transport_options=extra)  # fmt: skip
+                cpu = (time.process_time() - c0) / iters
+                tr = float(np.median([h.seconds["transport"] for h in r.history[2:]]))
+                out[name] = (cpu, tr, [round(float(r.iou[k]), 4) for k in marks])
+            (ca, ta, ia), (cb, tb, ib) = out["A"], out["B"]
+            print(json.dumps({"strategy": strategy, "options": options, "marks": marks,
+                              "cpu_A": ca, "cpu_B": cb, "ratio": cb / ca, "transport_A": ta,
+                              "transport_B": tb, "iou_A": ia, "iou_B": ib,
+                              "load": os.getloadavg()[0]}), flush=True)  # fmt: skip
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--default", action="store_true", help="only the default's rows at 512²")
+    ap.add_argument("--ab", type=json.loads, help="JSON transport options to A/B against none")
+    ap.add_argument("--strategies", default="vertices,centroids,pixels,diffrast")
+    ap.add_argument("--rounds", type=int, default=1)
     args = ap.parse_args()
     if args.default:
         default_rows(args.iters)
+        return
+    if args.ab is not None:
+        ab_rows(args.iters, args.ab, args.strategies.split(","), args.rounds)
         return
     mesh = otsil.normalize(otsil.data.load("armadillo"))
     cam = otsil.Camera.default(1024)

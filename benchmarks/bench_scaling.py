@@ -1,7 +1,7 @@
 """How an iteration's cost grows with the mesh, the resolution and the views (issue 21).
 
 Three sweeps of :func:`otsil.morph`, Armadillo → Suzanne (both normalised),
-every case in its own subprocess so that its peak memory (``ru_maxrss``) is
+every case in its own subprocess so that its peak memory (``VmHWM``) is
 its own:
 
 - *faces*: Armadillo decimated (libigl edge collapse) to ~12k, 25k and 50k
@@ -89,6 +89,18 @@ def _mesh(faces) -> object:
     return mesh if faces is None else decimate(mesh, faces)
 
 
+def _peak_mib() -> float:
+    """This process's peak resident memory in MiB: ``VmHWM`` (reset by ``exec``, unlike
+    ``ru_maxrss``, which a child inherits from the parent it was forked from)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+
+
 def run_case(case: dict, mesh_file: str) -> dict:
     """One case in this process: the morph's per-iteration CPU/wall and stage medians."""
     import otsil
@@ -111,13 +123,13 @@ def run_case(case: dict, mesh_file: str) -> dict:
     def tick(record, m):
         stamps.append((time.process_time(), time.perf_counter()))
 
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    rss0 = _peak_mib()
     r = otsil.morph(
         mesh, target, camera, strategy=name, strategy_options=options,
         integrator=INTEGRATOR[0], integrator_options=INTEGRATOR[1],
         iterations=case["iters"] + case["warmup"], refine=None, save=None, callback=tick,
     )  # fmt: skip
-    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    rss1 = _peak_mib()
     if r.stopped != "iterations":
         raise RuntimeError(f"the morph stopped early: {r.stopped} {r.message}")
     s = np.array(stamps)
@@ -133,8 +145,9 @@ def run_case(case: dict, mesh_file: str) -> dict:
         "n_samples": int(np.median([h.n_samples for h in hist])),
         "n_targets": int(hist[-1].n_targets),
         "iou": float(r.history[-1].iou),
-        "rss_setup_mib": rss0 / 1024,  # ru_maxrss is in KiB on Linux
-        "rss_peak_mib": rss1 / 1024,
+        "rss_setup_mib": rss0,
+        "rss_peak_mib": rss1,
+        "memory": "VmHWM",
     }
 
 
@@ -238,6 +251,18 @@ def exponents(rows, size, strategies, lo=None) -> str:
     return ", ".join(parts)
 
 
+def _memory_note(results: list[dict]) -> str:
+    """How the rows' peak memory was read (rows without ``memory`` predate ``VmHWM``)."""
+    old = sorted({r["sweep"] for r in results if "memory" not in r})
+    if not old:
+        return "`VmHWM` of `/proc/self/status`."
+    return (
+        f"`ru_maxrss` in the {' and '.join(old)} sweeps (a forked child inherits the parent's "
+        "high-water mark, so a peak equal to the bracket may hide a smaller one; the parent "
+        "held at most the 400k-face mesh) and `VmHWM` elsewhere."
+    )
+
+
 def report(results: list[dict], quick: bool, load: tuple[float, float]) -> str:
     body = [
         "## Scaling: seconds per iteration against faces, resolution and views (`bench_scaling`, "
@@ -247,8 +272,10 @@ def report(results: list[dict], quick: bool, load: tuple[float, float]) -> str:
         f"{results[0]['warmup']} warm-up iterations, then the median of {results[0]['iters']}: "
         "CPU s (`time.process_time`, all threads) and wall s between iterations, and the wall "
         "seconds of each stage the history records (*evaluate*: the IoU's rasterization). "
-        "*peak MiB*: the child's `ru_maxrss` after the run (in brackets: before the morph, "
-        "with the mesh loaded and the libraries imported). Options pinned in the script: "
+        "*peak MiB*: the child's peak resident memory after the run (in brackets: before the "
+        "morph, with the mesh loaded and the libraries imported), read as "
+        + _memory_note(results)
+        + " Options pinned in the script: "
         "vertices and centroids `lift='pinv', source_cell=2, relative_blur=0.05` (centroids "
         "`weights='uniform'`), pixels `p=2, average='sum', resolution=256, footprint='centre'`, "
         "diffrast `loss='l2'`; Large Steps λ 19, lr 0.3; `refine=None`, solver `auto`. "
@@ -295,9 +322,15 @@ def report(results: list[dict], quick: bool, load: tuple[float, float]) -> str:
             + ".",
             "",
         ]
+    runs = [r for r in results if "load" in r] or [{"load": load, "sweep": "all"}]
+    loads = "; ".join(
+        f"{r['load'][0]:.1f} at the start and {r['load'][1]:.1f} at the end of the run that "
+        f"ended with the {r['sweep']} sweep"
+        for r in runs
+    )
     body.append(
-        f"Load average at the start {load[0]:.2f}, at the end {load[1]:.2f}, on "
-        f"{os.cpu_count()} cores (wall times stretch under load; CPU seconds less so)."
+        f"Load average {loads}, on {os.cpu_count()} cores (wall times stretch under load; "
+        "CPU seconds less so)."
     )
     return "\n".join(body)
 
