@@ -18,11 +18,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 os.environ.setdefault("POT_BACKEND_DISABLE_PYTORCH", "1")
+sys.path[:0] = [str(Path(__file__).resolve().parents[1]), str(Path(__file__).resolve().parent)]
 
 from _results import write_section  # noqa: E402
 
