@@ -27,10 +27,6 @@ USER_ERRORS = (ValueError, TypeError, OSError)
 VIEWS = ("front", "back", "left", "right", "top", "bottom")
 #: Evaluation resolution of ``otsil morph`` when the target is a mesh (the paper's).
 MORPH_RES = 1024
-#: Large Steps step size of ``otsil animate``: an edit moves a part a little, and the library
-#: default (0.3, for metamorphoses) makes the pixel strategies overshoot (docs/results.md,
-#: animation, for W1; W2 at 256² likewise: best IoU 0.971 at 0.01, never above the start at 0.3).
-ANIMATE_LR = 0.01
 
 
 class _Parser(argparse.ArgumentParser):
@@ -456,12 +452,12 @@ def _animation_frame(mesh, camera, target, resolution: int):
 def cmd_animate(args: argparse.Namespace) -> int:
     import imageio.v3 as iio
 
+    from otsil.animation import follow, step_size, uses_pixels
     from otsil.camera import Camera
     from otsil.integrators import INTEGRATORS
     from otsil.io import atomic_path, read_mask, save_mesh
     from otsil.limits import FRAME_BYTES_PER_PIXEL, MORPH_BYTES_PER_PIXEL
     from otsil.metrics import check_target_mask
-    from otsil.morph import morph
     from otsil.report import (
         BestMesh,
         RunRecord,
@@ -470,7 +466,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
         stop_reason,
         write_history,
     )
-    from otsil.strategies import Pixels, make_strategy
+    from otsil.strategies import make_strategy
 
     out = Path(args.out)
     frame = re.compile(r"frames/frame_\d{4,}\.png")
@@ -493,13 +489,13 @@ def cmd_animate(args: argparse.Namespace) -> int:
     _check_size(max(w, h), f"EDITED {args.edited}: side", MORPH_BYTES_PER_PIXEL)
     source = _load_source(args.mesh, not args.no_normalize)
     # refuse a bad name before anything is written; --pixel-res goes to every pixel strategy
-    pixels = isinstance(make_strategy(args.strategy), Pixels)
-    strategy_options = {"resolution": args.pixel_res} if pixels else None
-    strategy = make_strategy(args.strategy, **(strategy_options or {}))  # for the record
+    pixels = uses_pixels(args.strategy)
+    strategy_options = {"resolution": args.pixel_res} if pixels else {}
+    strategy = make_strategy(args.strategy, **strategy_options)  # for the record
     prepare_out_folder(out, args.force, _file_inputs(roles), writes=writes)
     (out / "frames").mkdir(parents=True, exist_ok=True)
     camera = Camera.default((w, h), view=args.view)
-    lr = args.lr if args.lr is not None or args.integrator != "largesteps" else ANIMATE_LR
+    lr = args.lr if args.lr is not None else step_size(args.strategy, args.integrator)
     settings = {
         "strategy": {"name": args.strategy, "options": _options_of(strategy)},
         "integrator": {
@@ -514,6 +510,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
         "frame_res": args.frame_res,
         "fps": args.fps,
         "normalize": not args.no_normalize,
+        "remesh": False,
     }
     inputs = [describe_input(role, spec) for role, spec in roles]
     record = RunRecord(out, ["otsil", *args.argv], inputs, settings)
@@ -530,17 +527,16 @@ def cmd_animate(args: argparse.Namespace) -> int:
     write_frame(0, source)
     best = BestMesh(then=lambda rec, mesh: write_frame(rec.iteration, mesh))
     with _checked_target():
-        result = morph(
+        result = follow(
             source,
             target,
             camera,
-            strategy=args.strategy,
+            args.strategy,
             integrator=args.integrator,
+            lr=lr,
             iterations=args.iters,
-            normalize=False,
+            pixel_resolution=args.pixel_res,
             save=args.save_every,
-            integrator_options=None if lr is None else {"lr": lr},
-            strategy_options=strategy_options,
             callback=best,
             progress=not args.quiet,
         )
@@ -593,7 +589,7 @@ def _add_lr(p: argparse.ArgumentParser, text: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from otsil import __version__
+    from otsil import __version__, animation
     from otsil.edit import WARP_METHODS
     from otsil.integrators import INTEGRATORS
     from otsil.limits import MAX_SIDE, MIN_SIDE
@@ -772,16 +768,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iters", type=_positive_int, default=100, help="iterations")
     p.add_argument(
         "--strategy",
-        default="pixels-w1",
+        default=animation.STRATEGY,
         choices=sorted(STRATEGIES),
         metavar="NAME",
-        help=strategy_help("pixels-w1") + " (pixels-w1 moves only the mass that has to move: "
-        "4x less drift outside an arm edit than W2)",
+        help=strategy_help(animation.STRATEGY) + "; the mesh is never remeshed: every frame "
+        "keeps its faces",
     )
     p.add_argument(
-        "--integrator", default="largesteps", choices=sorted(INTEGRATORS), help="integrator"
+        "--integrator",
+        default=animation.INTEGRATOR,
+        choices=sorted(INTEGRATORS),
+        help="integrator",
     )
-    _add_lr(p, f"step size (default: {ANIMATE_LR} for largesteps, the integrator's own otherwise)")
+    _add_lr(
+        p,
+        f"step size (default: {animation.PIXEL_LR} for largesteps with a pixel strategy, the "
+        "integrator's own otherwise)",
+    )
     p.add_argument(
         "--view",
         default="front",

@@ -11,7 +11,7 @@ import pytest
 from otsil import cli
 from otsil.edit import rotate_region, warp_points
 from otsil.io import load_mesh, read_mask, write_mask
-from otsil.strategies import Pixels, PixelsW1, PixelsW2
+from otsil.strategies import Hybrid, Pixels, PixelsW1, PixelsW2
 
 
 def run(capsys, *argv):
@@ -155,7 +155,7 @@ def test_animate_mistakes_give_one_line(tmp_path, capsys):
 def test_animate_interrupted_keeps_the_frames_so_far(tmp_path, capsys, monkeypatch):
     _, edited = render_and_edit(tmp_path, capsys, res=48)
     calls = []
-    original = Pixels.velocity
+    original = Hybrid.velocity
 
     def interrupted(self, *args, **kwargs):
         calls.append(1)
@@ -163,7 +163,7 @@ def test_animate_interrupted_keeps_the_frames_so_far(tmp_path, capsys, monkeypat
             raise KeyboardInterrupt
         return original(self, *args, **kwargs)
 
-    monkeypatch.setattr(Pixels, "velocity", interrupted)
+    monkeypatch.setattr(Hybrid, "velocity", interrupted)
     out = tmp_path / "anim"
     code, stdout, _ = run(capsys, "animate", "sphere", str(edited), "--out", str(out), "--iters",
                           "50", "--save-every", "1", "--frame-res", "32", "--quiet")  # fmt: skip
@@ -178,8 +178,8 @@ def test_animate_interrupted_keeps_the_frames_so_far(tmp_path, capsys, monkeypat
 @pytest.mark.parametrize(
     ("argv", "expected", "cls"),
     [
-        ([], None, PixelsW1),  # the paper's W1 by default: edits stay local
-        (["--pixel-res", "24"], 24, PixelsW1),
+        (["--strategy", "pixels-w1"], None, PixelsW1),  # at the edit's size: no pooled target
+        (["--strategy", "pixels-w1", "--pixel-res", "24"], 24, PixelsW1),
         (["--strategy", "pixels", "--pixel-res", "24"], 24, Pixels),
         (["--strategy", "pixels-w2"], None, PixelsW2),
     ],
@@ -199,3 +199,38 @@ def test_animate_renders_the_pixel_strategy_at_the_edit_size_unless_told(
     code, _, _ = run(capsys, "animate", "sphere", str(edited), "--out", str(tmp_path / "a"),
                      "--iters", "1", "--frame-res", "16", "--quiet", *argv)  # fmt: skip
     assert code == 0 and seen == [(cls, expected)]
+
+
+def test_animate_defaults_are_the_hybrid_strategy_without_remeshing(tmp_path, capsys, monkeypatch):
+    """otsil animate's defaults: the hybrid strategy at Large Steps' own step, faces kept.
+
+    ``otsil.morph`` with the same strategy remeshes after iteration 10 (checked here, so the
+    test can fail); the animation must not.
+    """
+    from otsil import morph
+    from otsil.camera import Camera
+    from otsil.data import resolve_mesh
+    from otsil.integrators import LargeSteps
+
+    _, edited = render_and_edit(tmp_path, capsys, res=48)
+    seen = []
+    original = Hybrid.velocity
+
+    def spy(self, *args, **kwargs):
+        seen.append(type(self))
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(Hybrid, "velocity", spy)
+    out = tmp_path / "anim"
+    code, _, _ = run(capsys, "animate", "sphere", str(edited), "--out", str(out), "--iters", "11",
+                     "--frame-res", "16", "--save-every", "11", "--quiet")  # fmt: skip
+    assert code == 0 and seen and set(seen) == {Hybrid}
+    record = json.loads((out / "run.json").read_text())["settings"]
+    assert record["strategy"]["name"] == "hybrid" and record["remesh"] is False
+    assert record["integrator"]["name"] == "largesteps"
+    assert record["integrator"]["options"]["lr"] == LargeSteps().lr  # its own, not the pixels'
+    sphere = resolve_mesh("sphere")
+    assert np.array_equal(load_mesh(out / "final.obj").faces, sphere.faces)
+    target = read_mask(edited)
+    remeshed = morph(sphere, target, Camera.default(48), iterations=11, save=None)
+    assert remeshed.mesh.faces.shape != sphere.faces.shape  # the library's default remeshes

@@ -303,6 +303,7 @@ class _Handler(BaseHTTPRequestHandler):
         self._send_json({
             "session": token, "width": w, "height": h, "name": s.name,
             "defaults": FollowOptions().to_json(), "strategies": list(STRATEGIES),
+            "step_sizes": {name: FollowOptions(strategy=name).lr for name in STRATEGIES},
             "methods": list(WARP_METHODS),
         })  # fmt: skip
 

@@ -40,7 +40,7 @@ __all__ = [
 ]
 
 #: The morph strategies the page offers, its default first (``otsil animate``'s).
-STRATEGIES = ("pixels-w1", "pixels", "centroids", "vertices")
+STRATEGIES = ("hybrid", "pixels-w1", "pixels", "centroids", "vertices")
 #: The warp methods of :func:`otsil.edit.warp_points` the page offers.
 WARP_METHODS = ("mls-rigid", "mls-similarity", "mls-affine")
 MAX_CONTROL_POINTS = 64
@@ -83,12 +83,14 @@ def _point_list(value, name: str) -> np.ndarray:
 class FollowOptions:
     """How the mesh follows an edit: :func:`otsil.morph` settings the page can change.
 
-    The defaults are ``otsil animate``'s: the paper's W1 pixel strategy,
-    Large Steps with the animation step size, 100 iterations, a frame every 2.
+    The defaults are ``otsil animate``'s (:mod:`otsil.animation`): the hybrid
+    strategy, Large Steps with the strategy's step size
+    (:func:`otsil.animation.step_size`), no remeshing, 100 iterations, a
+    frame every 2.
     """
 
     strategy: str = STRATEGIES[0]
-    lr: float | None = None  # None: otsil animate's Large Steps step size
+    lr: float | None = None  # None: otsil animate's Large Steps step size for the strategy
     iterations: int = 100
     save_every: int = 2
 
@@ -98,9 +100,9 @@ class FollowOptions:
                 f"unknown strategy {self.strategy!r}; choose one of {', '.join(STRATEGIES)}"
             )
         if self.lr is None:
-            from otsil.cli import ANIMATE_LR
+            from otsil.animation import step_size
 
-            object.__setattr__(self, "lr", ANIMATE_LR)
+            object.__setattr__(self, "lr", step_size(self.strategy))
         _number(self.lr, "step size", 1e-6, 10.0)
         _integer(self.iterations, "iterations", 1, MAX_ITERATIONS)
         _integer(self.save_every, "frame interval", 1, MAX_ITERATIONS)
@@ -422,8 +424,8 @@ class Run:
             self._emit("progress", data)
 
     def _work(self) -> None:
+        from otsil.animation import follow
         from otsil.metrics import iou
-        from otsil.morph import morph
         from otsil.raster import rasterize_mask
 
         opts = self.options
@@ -435,18 +437,14 @@ class Run:
                 self._observe(record.iteration, record.iou, mesh)
                 return self._stop.is_set()
 
-            pixels = opts.strategy.startswith("pixels")
-            result = morph(
+            result = follow(  # no remeshing: the frames and the OBJ keep the mesh's faces
                 self.mesh,
                 self.target,
                 self.camera,
-                strategy=opts.strategy,
-                integrator="largesteps",
+                opts.strategy,
+                lr=opts.lr,
                 iterations=opts.iterations,
-                normalize=False,
                 save=None,
-                integrator_options={"lr": opts.lr},
-                strategy_options={"resolution": None} if pixels else None,
                 callback=callback,
             )
             self.final = result.mesh

@@ -459,6 +459,10 @@ async function start() {
     for (const name of info.methods) $("method").add(new Option(name, name));
     $("strategy").value = info.defaults.strategy;
     $("lr").value = info.defaults.lr;
+    // each strategy has its own default step size: choosing one shows it (type over it after)
+    $("strategy").addEventListener("change", () => {
+      $("lr").value = info.step_sizes[$("strategy").value];
+    });
     $("iterations").value = info.defaults.iterations;
     const img = await loadImage(url("/api/mask.png", { which: "original" }));
     images.original = tinted(img, ORIGINAL_RGBA);
