@@ -17,8 +17,9 @@ when the defaults were chosen. Measured per edit and setting:
 - the IoU to the edit and the IoU *inside the edited region* (the pixels where
   the edited and the original masks differ, dilated by 5 px), recomputed here
   from the downloaded OBJ and mask, independently of the server's own figures;
-- against the obvious alternatives in the same process: the former page default
-  (the paper's W1 pixel strategy at step 0.01) through the page, and the
+- against the obvious alternatives in the same process: the same strategy at
+  the library's step (0.3) and the former page default (the paper's W1 pixel
+  strategy at step 0.01) through the page, and the
   library's own default, which remeshes (``otsil.morph`` with ``refine="auto"``,
   not offered by the page), on the same edited mask.
 
@@ -43,12 +44,19 @@ from _results import write_section  # noqa: E402
 from test_studio import right_arm_box  # noqa: E402  (the user's drag around the arm)
 
 RES = 256
+ANGLE = 45.0  # the acceptance edit's turn
 ITERATIONS = 100  # the page's default, checked in main()
 FORMER_DEFAULT = {"strategy": "pixels-w1", "lr": 0.01}  # the page's default until this run
+LIBRARY_STEP = {"strategy": "hybrid", "lr": 0.3}  # the library's Large Steps step
 
 
 # ---------------------------------------------------------------------- the user's gestures
 # Each returns the edit the page sends, from the masks and the server's proposals alone.
+
+
+def arm_box(mask: np.ndarray) -> list[float]:
+    """The acceptance edit's drag: a box around the arm on the image's right."""
+    return right_arm_box(mask, pad=3.0)
 
 
 def _turn(client, box, angle):
@@ -86,7 +94,7 @@ def _drag_handle(client, pick, by):
 EDITS = {
     "arm-right-45": (
         "the arm on the image's right turned 45° up about the shoulder (the acceptance edit)",
-        lambda c, m: _turn(c, right_arm_box(m, pad=3.0), 45.0),
+        lambda c, m: _turn(c, arm_box(m), ANGLE),
         False,
     ),
     "arm-left-30": (
@@ -270,6 +278,7 @@ def main() -> None:
     page = {k: defaults[k] for k in ("strategy", "lr", "iterations")}  # what the page sends
     settings = [("page defaults", page)]
     if not args.no_alternatives:
+        settings.append(("library's step", {**page, **LIBRARY_STEP}))
         settings.append(("former page default", {**page, **FORMER_DEFAULT}))
     rows, lib_rows, results = [], [], {}
     with running(make_server(mesh, RES, name="puppet")) as server:
@@ -306,7 +315,8 @@ def main() -> None:
         "nothing typed: each edit is a gesture (a box dragged around a limb and turned about "
         "the pivot the page proposes where the part joins the rest, or one outline handle "
         f"dragged), then Follow with the page's defaults ({page}: `otsil animate`'s, "
-        "`otsil.animation`; no remeshing) and, in the same process, the former page default "
+        "`otsil.animation`; no remeshing) and, in the same process, the same strategy at the "
+        f"library's Large Steps step ({LIBRARY_STEP}) and the former page default "
         f"({FORMER_DEFAULT}). Each run is on a fresh page. Times in seconds from pressing "
         "Follow, wall (CPU of the whole process, server included, in brackets), after a "
         "warm-up run that loaded the compiled loops; *first frame* is iteration 0 (the start, "
@@ -336,7 +346,7 @@ def main() -> None:
             *lib_rows,
         ]
     if "arm-right-45" in names:
-        bound = rigid_arm_bound(mesh, results["arm-right-45", "page defaults"], 45.0)
+        bound = rigid_arm_bound(mesh, results["arm-right-45", "page defaults"], ANGLE)
         body += [
             "",
             "Reference, not a morph: the mesh's vertices whose projections fall in the "

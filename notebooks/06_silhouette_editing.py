@@ -52,7 +52,7 @@ import numpy as np
 from matplotlib.animation import FuncAnimation
 
 import otsil
-from otsil.cli import ANIMATE_LR
+from otsil.animation import PIXEL_LR
 from otsil.edit import rotate_region
 from otsil.quality import count_self_intersections
 from otsil.render import overlay_outline, shade
@@ -99,10 +99,11 @@ plt.show()
 #
 # The edited mask is the target; its size (128²) sets the evaluation
 # resolution, and `morph` uses `Camera.default` at that size, the camera we
-# rendered with. The settings are those of `otsil animate`, chosen by its
-# rule rather than tuned for this picture: the paper's W1 pixel strategy
-# rendered at the edit's own resolution (`resolution=None`), Large Steps with
-# the step size `ANIMATE_LR` (0.01). The library's default step (0.3, right
+# rendered with. We follow with the paper's W1 pixel strategy rendered at
+# the edit's own resolution (`resolution=None`) and Large Steps with the step
+# size `otsil animate` gives the pixel strategies, `PIXEL_LR` (0.01).
+# (`otsil animate` itself defaults to the hybrid strategy, `otsil.animation`;
+# exercise 3 compares it.) The library's default step (0.3, right
 # for a metamorphosis between different shapes) overshoots on an edit this
 # small: with it, this morph reaches IoU 0.92 within ten iterations, then
 # overshoots and falls to 0.60 by iteration 30 (drop `integrator_options`
@@ -114,7 +115,7 @@ result = otsil.morph(
     puppet,
     edited,
     strategy=otsil.PixelsW1(resolution=None),  # the paper's W1 (otsil.Pixels is W2)
-    integrator_options={"lr": ANIMATE_LR},
+    integrator_options={"lr": PIXEL_LR},
     iterations=60,
     save=5,
     normalize=False,  # the puppet is normalised already, as it was rendered
@@ -204,3 +205,6 @@ plt.close(fig)
 #    edit survive a second, separate morph from the side?
 # 3. Replace `otsil.PixelsW1(resolution=None)` by `otsil.Centroids()` (W2).
 #    W2 moves all the mass: how far do the vertices outside the box move now?
+#    Then follow with `otsil.animation.follow(puppet, edited, camera)`, the
+#    settings of `otsil animate` and the studio (the hybrid strategy: centroids
+#    plus a boundary term, Large Steps at 0.1, no remeshing).

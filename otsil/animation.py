@@ -6,7 +6,9 @@ defaults and the command's are one and the same:
 
 - the library's default strategy (:class:`otsil.strategies.Hybrid`: centroid
   transport places the moved mass, the boundary term fits the outline), with
-  the Large Steps step size that suits it (:func:`step_size`);
+  Large Steps at a third of the library's step (:func:`step_size`): an edit
+  moves one part by tens of pixels, and the metamorphosis step makes the first
+  steps overshoot it, so the first frames move away from the edit;
 - **no remeshing** (``refine=None``), whatever the strategy: an animation is
   the user's mesh with moved vertices, every frame with the same faces, so
   the result can be used as a blend shape or a vertex animation of the
@@ -18,19 +20,21 @@ The choice, measured on several edits of the puppet, is in
 
 from __future__ import annotations
 
-import inspect
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the CLI's parser reads the defaults: keep this import cheap
     from otsil.camera import Camera
     from otsil.mesh import Mesh
 
-__all__ = ["STRATEGY", "INTEGRATOR", "PIXEL_LR", "step_size", "uses_pixels", "follow"]
+__all__ = ["STRATEGY", "INTEGRATOR", "EDIT_LR", "PIXEL_LR", "step_size", "uses_pixels", "follow"]
 
 #: The strategy a mesh follows an edit with by default (the library's default).
 STRATEGY = "hybrid"
 #: The integrator a mesh follows an edit with by default.
 INTEGRATOR = "largesteps"
+#: Large Steps step size for the other strategies (the library's default, 0.3, is for
+#: metamorphoses that move everything far).
+EDIT_LR = 0.1
 #: Large Steps step size for the pixel strategies: their velocity is a pixel per
 #: step wherever the silhouettes differ, which the library default (for
 #: metamorphoses that move everything far) makes overshoot a small edit.
@@ -47,24 +51,20 @@ def uses_pixels(strategy: str) -> bool:
 def step_size(strategy: str = STRATEGY, integrator: str = INTEGRATOR) -> float | None:
     """The step size an edit is followed with by default; None: the integrator's own.
 
-    Large Steps takes :data:`PIXEL_LR` with a pixel strategy and its own
-    default (:class:`otsil.integrators.LargeSteps`) with any other; the other
-    integrators keep their own.
+    Large Steps takes :data:`PIXEL_LR` with a pixel strategy and
+    :data:`EDIT_LR` with any other; the other integrators keep their own.
 
     Examples
     --------
-    >>> step_size("pixels-w1"), step_size("hybrid") == step_size("centroids")
-    (0.01, True)
+    >>> step_size("pixels-w1"), step_size("hybrid"), step_size("centroids")
+    (0.01, 0.1, 0.1)
     >>> step_size("hybrid", "adam") is None
     True
     """
-    from otsil.integrators import INTEGRATORS
-
     if integrator != INTEGRATOR:
+        uses_pixels(strategy)  # still refuse an unknown name
         return None
-    if uses_pixels(strategy):
-        return PIXEL_LR
-    return float(inspect.signature(INTEGRATORS[integrator]).parameters["lr"].default)
+    return PIXEL_LR if uses_pixels(strategy) else EDIT_LR
 
 
 def follow(

@@ -782,8 +782,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_lr(
         p,
-        f"step size (default: {animation.PIXEL_LR} for largesteps with a pixel strategy, the "
-        "integrator's own otherwise)",
+        f"step size (default for largesteps: {animation.PIXEL_LR} with a pixel strategy, "
+        f"{animation.EDIT_LR} with any other; the integrator's own otherwise)",
     )
     p.add_argument(
         "--view",

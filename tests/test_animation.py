@@ -16,7 +16,7 @@ from otsil.strategies import STRATEGIES, Pixels
 @pytest.mark.parametrize("name", sorted(STRATEGIES))
 def test_step_size_is_the_pixel_step_for_pixel_strategies_and_large_steps_own_otherwise(name):
     pixels = issubclass(STRATEGIES[name], Pixels)
-    expected = animation.PIXEL_LR if pixels else LargeSteps().lr
+    expected = animation.PIXEL_LR if pixels else animation.EDIT_LR
     assert animation.step_size(name) == expected
     assert animation.uses_pixels(name) is pixels
     for other in sorted(set(INTEGRATORS) - {"largesteps"}):
@@ -29,12 +29,14 @@ def test_the_default_strategy_is_the_librarys_and_not_a_pixel_one():
     from otsil.morph import morph
 
     assert animation.STRATEGY == inspect.signature(morph).parameters["strategy"].default
-    assert animation.step_size() == LargeSteps().lr != animation.PIXEL_LR
+    # smaller than a metamorphosis step, larger than the pixel strategies' one
+    assert animation.PIXEL_LR < animation.step_size() < LargeSteps().lr
 
 
-def test_unknown_strategy_is_refused_by_name():
+@pytest.mark.parametrize("integrator", sorted(INTEGRATORS))
+def test_unknown_strategy_is_refused_by_name(integrator):
     with pytest.raises(ValueError, match="unknown strategy 'voxels'"):
-        animation.step_size("voxels")
+        animation.step_size("voxels", integrator)
 
 
 def _edited_sphere(res=48):

@@ -202,7 +202,7 @@ def test_animate_renders_the_pixel_strategy_at_the_edit_size_unless_told(
 
 
 def test_animate_defaults_are_the_hybrid_strategy_without_remeshing(tmp_path, capsys, monkeypatch):
-    """otsil animate's defaults: the hybrid strategy at Large Steps' own step, faces kept.
+    """otsil animate's defaults: the hybrid strategy, Large Steps at 0.1, faces kept.
 
     ``otsil.morph`` with the same strategy remeshes after iteration 10 (checked here, so the
     test can fail); the animation must not.
@@ -210,7 +210,6 @@ def test_animate_defaults_are_the_hybrid_strategy_without_remeshing(tmp_path, ca
     from otsil import morph
     from otsil.camera import Camera
     from otsil.data import resolve_mesh
-    from otsil.integrators import LargeSteps
 
     _, edited = render_and_edit(tmp_path, capsys, res=48)
     seen = []
@@ -228,7 +227,7 @@ def test_animate_defaults_are_the_hybrid_strategy_without_remeshing(tmp_path, ca
     record = json.loads((out / "run.json").read_text())["settings"]
     assert record["strategy"]["name"] == "hybrid" and record["remesh"] is False
     assert record["integrator"]["name"] == "largesteps"
-    assert record["integrator"]["options"]["lr"] == LargeSteps().lr  # its own, not the pixels'
+    assert record["integrator"]["options"]["lr"] == 0.1  # a third of its own, for an edit
     sphere = resolve_mesh("sphere")
     assert np.array_equal(load_mesh(out / "final.obj").faces, sphere.faces)
     target = read_mask(edited)

@@ -274,18 +274,16 @@ def edit_arm(client, angle=30.0):
 
 
 def test_the_page_defaults_are_otsil_animates(server):
-    """The page offers the animation settings: hybrid at Large Steps' own step, W1 at 0.01."""
+    """The page offers the animation settings: hybrid at step 0.1, the pixel ones at 0.01."""
     from otsil.cli import build_parser
-    from otsil.integrators import LargeSteps
 
     info = Client(server.server_address[1]).start()
     animate = build_parser().parse_args(["animate", "m.obj", "e.png", "--out", "o"])
     assert info["strategies"][0] == info["defaults"]["strategy"] == animate.strategy == "hybrid"
-    assert info["defaults"]["lr"] == LargeSteps().lr
+    assert info["defaults"]["lr"] == 0.1
     assert info["defaults"]["iterations"] == animate.iters
     assert info["step_sizes"] == {
-        name: (0.01 if name.startswith("pixels") else LargeSteps().lr)
-        for name in info["strategies"]
+        name: (0.01 if name.startswith("pixels") else 0.1) for name in info["strategies"]
     }
     assert FollowOptions(strategy="pixels-w1").lr == 0.01
     assert FollowOptions(strategy="pixels-w1", lr=0.2).lr == 0.2
