@@ -34,6 +34,36 @@ ANIMATE_LR = 0.01
 
 
 class _Parser(argparse.ArgumentParser):
+    """Errors in one line; ``build(parser)``, when given, adds the options on first use.
+
+    A sub-command's options name registries (strategies, integrators) whose
+    modules import numpy; deferring them keeps ``otsil --help`` and the other
+    sub-commands from paying for what they do not list.
+    """
+
+    def __init__(
+        self, *args, build: Callable[[argparse.ArgumentParser], None] | None = None, **kwargs
+    ):
+        super().__init__(*args, **kwargs)
+        self._build = build
+
+    def _complete(self) -> None:
+        if self._build is not None:
+            build, self._build = self._build, None
+            build(self)
+
+    def parse_known_args(self, args=None, namespace=None):
+        self._complete()
+        return super().parse_known_args(args, namespace)
+
+    def format_usage(self) -> str:
+        self._complete()
+        return super().format_usage()
+
+    def format_help(self) -> str:
+        self._complete()
+        return super().format_help()
+
     def error(self, message: str):  # one line, exit 2, like every other user mistake
         self.exit(2, f"{self.prog}: error: {message}; see {self.prog} --help\n")
 
@@ -593,16 +623,12 @@ def _add_lr(p: argparse.ArgumentParser, text: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``otsil`` parser. A sub-command's options are added when that sub-command is
+    parsed (:class:`_Parser`), so ``otsil --help`` imports no registry and ``otsil
+    render`` not the strategies."""
     from otsil import __version__
-    from otsil.edit import WARP_METHODS
-    from otsil.integrators import INTEGRATORS
-    from otsil.limits import MAX_SIDE, MIN_SIDE
-    from otsil.multiview import COMBINE_RULES
-    from otsil.strategies import STRATEGIES, strategy_help  # the registry names every choice
 
     common = dict(formatter_class=_HelpFormatter, allow_abbrev=False)
-    size = _positive_int  # limits and memory are checked by each command, saying what it needs
-    sizes = f"{MIN_SIDE} to {MAX_SIDE}"
     parser = _Parser(
         prog="otsil",
         description="Deform a mesh until its silhouette matches a target, by optimal transport.",
@@ -610,8 +636,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"otsil {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name, (text, options) in _COMMANDS.items():
+        sub.add_parser(name, help=text, build=options, **common)
+    return parser
 
-    p = sub.add_parser("render", help="render a mesh's binary silhouette to an image", **common)
+
+def _sizes() -> tuple[Callable[[str], int], str]:
+    """The type of a pixel-size option and the range its help names."""
+    from otsil.limits import MAX_SIDE, MIN_SIDE
+
+    # any positive size parses: limits and memory are checked by each command, saying what
+    # it needs
+    return _positive_int, f"{MIN_SIDE} to {MAX_SIDE}"
+
+
+def _render_options(p: argparse.ArgumentParser) -> None:
+    size, sizes = _sizes()
     p.add_argument("mesh", help="mesh file (obj, ply, off, stl, glb) or a registry name")
     p.add_argument("--res", type=size, default=512, help=f"image size in pixels, {sizes}")
     p.add_argument(
@@ -625,7 +665,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(run=cmd_render)
 
-    p = sub.add_parser("morph", help="deform SOURCE until its silhouette matches TARGET", **common)
+
+def _morph_options(p: argparse.ArgumentParser) -> None:
+    from otsil.integrators import INTEGRATORS
+    from otsil.multiview import COMBINE_RULES
+    from otsil.strategies import STRATEGIES, strategy_help  # the registry names every choice
+
+    size, sizes = _sizes()
     p.add_argument("source", help="source mesh: a file or a registry name (otsil.data.names())")
     p.add_argument(
         "target",
@@ -680,9 +726,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(run=cmd_morph)
 
+
+def _experiment_options(p: argparse.ArgumentParser) -> None:
     from otsil.experiments import EXPERIMENTS
 
-    p = sub.add_parser("experiment", help="reproduce an experiment: figures and tables", **common)
     p.add_argument("name", choices=sorted(EXPERIMENTS), help="which experiment")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--quick", action="store_true", help="a reduced version (about a minute)")
@@ -699,16 +746,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(run=cmd_experiment)
 
-    p = sub.add_parser(
-        "batch",
-        help="run a table of morph jobs on a Dask cluster, resumably",
-        description="Run the morph jobs of JOBS (CSV or JSON; columns name, source, target or "
+
+def _batch_options(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Run the morph jobs of JOBS (CSV or JSON; columns name, source, target or "
         "views, strategy, integrator, options as a JSON object, iterations, resolution) on "
         "Dask: each job writes otsil morph's outputs into OUT/NAME/, and OUT/summary.csv is "
         "updated as jobs finish. A rerun skips the jobs already complete. With --scheduler, "
         "the workers must have otsil installed and see JOBS' inputs and --out at the same "
-        "paths (a shared file system). Needs otsil[batch].",
-        **common,
+        "paths (a shared file system). Needs otsil[batch]."
     )
     p.add_argument("jobs", help="the job table (.csv or .json)")
     p.add_argument("--out", required=True, help="the batch folder (shared with the workers)")
@@ -733,9 +779,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(run=cmd_batch)
 
-    p = sub.add_parser(
-        "edit-mask", help="edit a silhouette image: rotate a region or warp points", **common
-    )
+
+def _edit_mask_options(p: argparse.ArgumentParser) -> None:
+    from otsil.edit import WARP_METHODS
+
     p.add_argument("input", help="the silhouette to edit (PNG, e.g. from otsil render)")
     p.add_argument("--out", required=True, help="the edited silhouette (PNG)")
     how = p.add_mutually_exclusive_group(required=True)
@@ -763,9 +810,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(run=cmd_edit_mask)
 
-    p = sub.add_parser(
-        "animate", help="morph MESH to an edited silhouette: frames and a GIF", **common
-    )
+
+def _animate_options(p: argparse.ArgumentParser) -> None:
+    from otsil.integrators import INTEGRATORS
+    from otsil.strategies import STRATEGIES, strategy_help
+
+    size, sizes = _sizes()
     p.add_argument("mesh", help="the mesh whose silhouette was edited (file or registry name)")
     p.add_argument("edited", help="the edited silhouette (PNG; its size sets the resolution)")
     p.add_argument("--out", required=True, help="output folder")
@@ -803,9 +853,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=cmd_animate)
 
-    p = sub.add_parser(
-        "studio", help="edit a silhouette in the browser and watch the mesh follow", **common
-    )
+
+def _studio_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("mesh", help="the mesh to animate (file or registry name)")
     p.add_argument("--port", type=int, default=8765, help="port to listen on (0: any free one)")
     p.add_argument("--res", type=_positive_int, default=256, help="silhouette size in pixels")
@@ -817,14 +866,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-normalize", action="store_true", help="use the mesh as stored")
     p.set_defaults(run=cmd_studio)
 
-    p = sub.add_parser("demo", help="run the main job on built-in shapes, offline", **common)
+
+def _demo_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="otsil-demo", help="output folder")
     p.add_argument(
         "--force", action="store_true", help="replace the previous demo in the output folder"
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=cmd_demo)
-    return parser
+
+
+#: Sub-command -> (its line in ``otsil --help``, the function adding its options).
+_COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
+    "render": ("render a mesh's binary silhouette to an image", _render_options),
+    "morph": ("deform SOURCE until its silhouette matches TARGET", _morph_options),
+    "experiment": ("reproduce an experiment: figures and tables", _experiment_options),
+    "batch": ("run a table of morph jobs on a Dask cluster, resumably", _batch_options),
+    "edit-mask": ("edit a silhouette image: rotate a region or warp points", _edit_mask_options),
+    "animate": ("morph MESH to an edited silhouette: frames and a GIF", _animate_options),
+    "studio": ("edit a silhouette in the browser and watch the mesh follow", _studio_options),
+    "demo": ("run the main job on built-in shapes, offline", _demo_options),
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

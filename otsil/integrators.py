@@ -31,15 +31,17 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from otsil.laplacian import LAPLACIANS
 from otsil.laplacian import laplacian as build_laplacian
 from otsil.mesh import Mesh
+
+if TYPE_CHECKING:  # scipy.sparse is imported where used, so the CLI starts without it
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
 
 __all__ = [
     "INTEGRATORS",
@@ -374,6 +376,8 @@ def large_steps_matrix(
     >>> M.toarray()[0].tolist()
     [3.0, -1.0, -1.0]
     """
+    import scipy.sparse as sp
+
     a, b = _weights(lambda_, alpha)
     lap = build_laplacian(np.asarray(vertices, dtype=np.float64), faces, laplacian)
     n = lap.shape[0]
@@ -537,6 +541,9 @@ def factor_spd(matrix: sp.spmatrix) -> spla.SuperLU:
     ``benchmarks/bench_integrators.py``). The result's ``solve`` accepts (V, k)
     right-hand sides.
     """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
     return spla.splu(
         sp.csc_matrix(matrix, dtype=np.float64),
         permc_spec="MMD_AT_PLUS_A",

@@ -11,12 +11,14 @@ the reference implementation's option of the same name.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
-import scipy.sparse as sp
 
 from otsil.mesh import vertex_adjacency
+
+if TYPE_CHECKING:  # scipy.sparse is imported where used, so the CLI starts without it
+    import scipy.sparse as sp
 
 __all__ = [
     "LAPLACIANS",
@@ -59,6 +61,8 @@ def uniform_laplacian(faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
     >>> L.toarray()[0].tolist(), L.toarray()[3].tolist()
     ([2.0, -1.0, -1.0, 0.0], [0.0, 0.0, 0.0, 0.0])
     """
+    import scipy.sparse as sp
+
     f = _check_faces(faces, n_vertices)
     adj = vertex_adjacency(f, n_vertices)
     degree = np.asarray(adj.sum(axis=1)).ravel()
@@ -116,6 +120,7 @@ def cotangent_laplacian(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matri
     [2.0, -1.0, -1.0]
     """
     import igl
+    import scipy.sparse as sp
 
     v = np.asarray(vertices, dtype=np.float64)
     if v.ndim != 2 or v.shape[1] != 3:

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.sparse as sp
+
+if TYPE_CHECKING:  # scipy.sparse is imported where used, so the CLI starts without it
+    import scipy.sparse as sp
 
 __all__ = [
     "Mesh",
@@ -241,6 +243,8 @@ def edges(faces: np.ndarray) -> np.ndarray:
 
 def vertex_face_adjacency(faces: np.ndarray, n_vertices: int | None = None) -> sp.csr_matrix:
     """Sparse (V, F) incidence: entry (v, f) is 1 when vertex v is a corner of face f."""
+    import scipy.sparse as sp
+
     f = np.asarray(faces, dtype=np.int64)
     n_vertices = int(f.max()) + 1 if n_vertices is None else n_vertices
     rows = f.ravel()
@@ -252,6 +256,8 @@ def vertex_face_adjacency(faces: np.ndarray, n_vertices: int | None = None) -> s
 
 def vertex_adjacency(faces: np.ndarray, n_vertices: int | None = None) -> sp.csr_matrix:
     """Sparse symmetric (V, V) 0/1 matrix with a 1 for every mesh edge."""
+    import scipy.sparse as sp
+
     e = edges(faces)
     n_vertices = int(np.max(faces)) + 1 if n_vertices is None else n_vertices
     e = e[e[:, 0] != e[:, 1]]

@@ -57,12 +57,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from otsil.camera import Camera
 from otsil.mesh import Mesh
+
+if TYPE_CHECKING:  # scipy.sparse is imported where used, so the CLI starts without it
+    import scipy.sparse as sp
 
 __all__ = [
     "Footprints",
@@ -125,6 +128,8 @@ class Fragments:
         pixel ``p``; ``incidence().T @ v`` sums per-pixel values ``v`` into
         the faces of each pixel's visual cone.
         """
+        import scipy.sparse as sp
+
         h, w = self.shape
         ones = np.ones(self.pixel.size)
         shape = (h * w, self.n_faces)

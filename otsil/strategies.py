@@ -28,16 +28,18 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.linalg import LinearOperator, aslinearoperator
 
 from otsil.camera import DEFAULT_LIFT, LIFT_MODES, Camera, backprojection_matrices
 from otsil.diffrast import DiffRast
 from otsil.estimator import STRATEGIES, Target, VelocityEstimate, VelocityEstimator, register
 from otsil.mesh import Mesh
+
+if TYPE_CHECKING:  # scipy.sparse is imported where used, so the CLI starts without it
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import LinearOperator
 
 __all__ = [
     "DiffRast",
@@ -113,6 +115,8 @@ def _sparse_blocks(blocks, rows_vertex, cols_sample, weight, shape) -> sp.spmatr
     g = 1, centroids: g = 3) the CSC arrays are laid out directly instead of
     through a COO build (``benchmarks/bench_strategies.py``).
     """
+    import scipy.sparse as sp
+
     vals = blocks * weight[:, None, None]
     n = shape[1] // 2
     g = len(cols_sample) // n if n else 0
@@ -667,6 +671,9 @@ class Pixels(Strategy):
         ``active`` (bool per sample, with ``average="moving"``) names the moving
         pixels.
         """
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import LinearOperator, aslinearoperator
+
         s, face, blocks = frags.sample, frags.face, frags.blocks
         cone = frags.weight is not None  # blocks per vertex, weights per fragment
         a = frags.weight if cone else np.ones(face.size)
@@ -755,6 +762,8 @@ def _relay_gradient(frags: _PixelFragments, masses: np.ndarray, y: np.ndarray, p
     ``w · (yⱼ − xᵢ)/|yⱼ − xᵢ|`` to the source pixels on its digital line (one
     rendering cell per step along its major axis, from its start cell on).
     """
+    import scipy.sparse as sp
+
     x = frags.positions
     P = sp.coo_matrix(plan)
     i, j, w = P.row, P.col, P.data

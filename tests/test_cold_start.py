@@ -37,22 +37,31 @@ def test_import_otsil_loads_no_heavy_dependency():
     assert _loaded_after("import otsil") == set()
 
 
-#: What ``otsil --help`` may not load either. scipy is missing from this list: the
-#: parser lists the strategy registry, whose modules import scipy.sparse.
-HEAVY_CLI = ("ot", "numba", "trimesh", "matplotlib", "skimage")
-
-
-def test_cli_help_loads_no_heavy_dependency():
+def _loaded_after_cli(argv: list[str]) -> set[str]:
+    """The modules of ``HEAVY`` (and numpy) loaded after ``otsil.cli.main(argv)`` printed."""
     code = (
-        "import contextlib, io\n"
+        "import contextlib, io, sys\n"
         "from otsil.cli import main\n"
         "with contextlib.redirect_stdout(io.StringIO()):\n"
         "    try:\n"
-        "        main(['--help'])\n"
+        f"        main({argv!r})\n"
         "    except SystemExit:\n"
         "        pass\n"
+        "print('numpy' in sys.modules)\n"
     )
-    assert _loaded_after(code) & set(HEAVY_CLI) == set()
+    out = _fresh(
+        code + f"import json\nprint(json.dumps([m for m in {HEAVY!r} if m in sys.modules]))"
+    )
+    numpy, heavy = out.splitlines()[-2:]
+    return set(json.loads(heavy)) | ({"numpy"} if numpy == "True" else set())
+
+
+def test_cli_help_loads_no_heavy_dependency():
+    # the sub-commands' options (and the registries they list) are built on first use
+    assert _loaded_after_cli(["--help"]) == set()
+    # morph lists the strategies and integrators: numpy, but not scipy.sparse, POT or numba
+    assert _loaded_after_cli(["morph", "--help"]) == {"numpy"}
+    assert _loaded_after_cli(["animate", "--help"]) == {"numpy"}
 
 
 def test_a_lazy_name_loads_only_what_it_needs():
