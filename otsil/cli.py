@@ -588,7 +588,7 @@ def cmd_animate(args: argparse.Namespace) -> int:
     record.finish(
         status=result.stopped, message=result.message, iterations=last.iteration,
         first_iou=first.iou, final_iou=last.iou, best_iou=float(max(result.iou)),
-        best_iteration=best_it,
+        best_iteration=best_it, startup_seconds=result.startup,
     )  # fmt: skip
     print(
         f"IoU to the edit {first.iou:.4f} -> {last.iou:.4f} after {last.iteration} iterations "

@@ -10,6 +10,8 @@ the :class:`StopRule`. Each stage of :data:`STAGES` is timed (wall seconds).
 
 from __future__ import annotations
 
+import contextlib
+import sys
 import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -33,6 +35,7 @@ __all__ = [
     "StepEstimate",
     "Estimation",
     "dump_iteration",
+    "first_estimate",
     "prepare_target",
     "STAGES",
 ]
@@ -107,6 +110,10 @@ class MorphResult:
         The faces in use from each iteration on: ``{0: start faces}`` and one
         entry per connectivity change (``morph(refine=...)``); empty means
         ``mesh.faces`` throughout.
+    startup : float
+        Wall seconds the first iteration's velocity estimate spent on first use
+        of what it needs (imports, loading or compiling the transport kernels),
+        outside the history's seconds; 0 when nothing was loaded.
     """
 
     mesh: Mesh
@@ -118,6 +125,7 @@ class MorphResult:
     message: str = ""
     views: tuple = ()
     faces: dict[int, np.ndarray] = field(default_factory=dict)
+    startup: float = 0.0
 
     @property
     def iou(self) -> np.ndarray:
@@ -472,7 +480,7 @@ def morph(
     n_t = sum(int(v.mask.sum()) for v in views)
     history = [IterationRecord(0, float(np.mean(scores)), np.nan, 0, n_t, {}, scores)]
     snapshots, faces, warm = {0: mesh.vertices}, {0: mesh.faces}, [None] * len(views)
-    stopped, message = "iterations", ""
+    stopped, message, startup = "iterations", "", 0.0
     extent = _extent(mesh.vertices)  # divergence: the bounding box growing DIVERGED times
     bar = _progress(stop.iterations, progress)
     try:
@@ -483,7 +491,11 @@ def morph(
                 mesh, warm, topology = new, [None] * len(views), mask_topology(new.faces)
                 faces[it] = mesh.faces
             with solver_failures("the velocity estimate"):
-                est = estimate(mesh, views, warm)
+                if it == 1:  # what loads on first use is the run's start-up, not iteration 1
+                    est, startup = first_estimate(estimate, mesh, views, warm)
+                    bar.reset()  # and the progress bar's rate starts after it
+                else:
+                    est = estimate(mesh, views, warm)
             t0 = time.perf_counter()
             with solver_failures("the integrator's step"):
                 x = integ.step(est.velocity) if np.all(np.isfinite(est.velocity)) else est.velocity
@@ -523,8 +535,9 @@ def morph(
     snapshots[history[-1].iteration] = mesh.vertices
     first = views[0]
     return MorphResult(
-        mesh, snapshots, history, first.mask, first.camera, stopped, message, tuple(views), faces
-    )
+        mesh, snapshots, history, first.mask, first.camera, stopped, message, tuple(views), faces,
+        startup,
+    )  # fmt: skip
 
 
 def _uses_carving_schedule(
@@ -655,6 +668,44 @@ def _scores(mesh: Mesh, views, topology) -> tuple[float, ...]:
     from otsil.raster import rasterize_mask
 
     return tuple(iou(rasterize_mask(mesh, v.camera, topology=topology), v.mask) for v in views)
+
+
+def first_estimate(estimate: Callable, mesh: Mesh, views, warm) -> tuple[StepEstimate, float]:
+    """The first iteration's estimate, and the wall seconds of its start-up (0 if none).
+
+    The first estimate of a process imports modules on first use (scipy, POT,
+    numba) and loads the compiled transport kernels, compiling them the first
+    time after an install. When it imported a module or compiled (or loaded) a
+    kernel, its time is returned as the start-up and the estimate is made again,
+    so the history's first stage seconds are those of a warm process. An
+    estimate is a function of its inputs: both calls give the same result.
+    """
+    modules = len(sys.modules)
+    t0 = time.perf_counter()
+    with _kernel_loads() as loads:
+        est = estimate(mesh, views, warm)
+    if len(sys.modules) == modules and not loads:
+        return est, 0.0
+    startup = time.perf_counter() - t0
+    return estimate(mesh, views, warm), startup
+
+
+@contextlib.contextmanager
+def _kernel_loads():
+    """A list that gets one entry per numba compilation or cache load while open.
+
+    numba takes its compiler lock for either; when numba is not imported yet,
+    importing it shows in ``sys.modules`` instead.
+    """
+    loads: list[float] = []
+    numba = sys.modules.get("numba")
+    if numba is None:
+        yield loads
+        return
+    from numba.core import event
+
+    with event.install_timer("numba:compiler_lock", loads.append):
+        yield loads
 
 
 def _sum_seconds(estimates) -> dict[str, float]:

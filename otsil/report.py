@@ -326,6 +326,7 @@ def write_history(result: MorphResult, out: Path) -> list[Path]:
         "message": result.message,
         "final_iou": result.history[-1].iou,
         "iterations": result.history[-1].iteration,
+        "startup_seconds": result.startup,
         "history": [{k: _json_value(v) for k, v in r.items()} for r in rows],
     }
     with atomic_path(json_path, overwrite=True) as tmp:
@@ -523,5 +524,6 @@ def write_outputs(
             final_iou=result.history[-1].iou,
             best_iou=float(max(result.iou)),
             best_iteration=best_it,
+            startup_seconds=result.startup,
         )
     return paths

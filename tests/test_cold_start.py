@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import types
 
 import pytest
 
@@ -67,7 +68,12 @@ def test_cli_help_loads_no_heavy_dependency():
 def test_a_lazy_name_loads_only_what_it_needs():
     # a camera needs numpy only, not the transport solvers
     assert _loaded_after("import otsil\notsil.Camera.default(8)") == set()
-    assert {"ot"} <= _loaded_after("import otsil\notsil.transport")
+    assert {"numba", "scipy"} <= _loaded_after("import otsil\notsil.transport")
+    # POT (slow to import) only for the solvers that call its network simplex
+    two = "import numpy as np, otsil\nx = np.random.default_rng(0).uniform(0, 9, (50, 2))\n"
+    multiscale = two + "otsil.transport(x, None, x + 1, None, solver='multiscale')"
+    assert "ot" not in _loaded_after(multiscale)
+    assert "ot" in _loaded_after(two + "otsil.transport(x, None, x + 1, None, solver='exact')")
 
 
 def test_every_public_name_resolves_and_dir_is_complete():
@@ -103,3 +109,40 @@ def test_functions_named_like_their_modules_stay_functions():
         " otsil.transport.__name__, otsil.data.__name__)"
     )
     assert _fresh(code).split() == ["True", "transport", "otsil.data"]
+
+
+def test_first_estimate_makes_a_cold_estimate_again_and_times_it_as_start_up():
+    from otsil.morph import first_estimate
+
+    calls = []
+
+    def loading(mesh, views, warm):  # imports a module on its first call, like a cold solver
+        calls.append(1)
+        if len(calls) == 1:
+            sys.modules["otsil_test_loaded_on_first_use"] = types.ModuleType("loaded")
+        return len(calls)
+
+    try:
+        est, startup = first_estimate(loading, None, (), [])
+    finally:
+        sys.modules.pop("otsil_test_loaded_on_first_use", None)
+    assert (est, len(calls)) == (2, 2) and startup > 0.0
+    calls.clear()
+    assert first_estimate(lambda *_: calls.append(1) or "warm", None, (), []) == ("warm", 0.0)
+    assert len(calls) == 1
+
+
+def test_a_cold_run_records_its_start_up_and_gives_the_warm_runs_result():
+    """In a fresh process the first morph loads the solvers' modules and kernels (start-up
+    outside the history); a second identical morph loads nothing and ends identical."""
+    code = (
+        "import numpy as np, otsil\n"
+        "def run():\n"
+        "    return otsil.morph(otsil.shapes.sphere(2), 'blob', resolution=96, iterations=3,\n"
+        "                       strategy='centroids', integrator='gd')\n"
+        "cold, warm = run(), run()\n"
+        "print(cold.startup > 0, warm.startup == 0.0,\n"
+        "      np.array_equal(cold.mesh.vertices, warm.mesh.vertices),\n"
+        "      [r.iou for r in cold.history] == [r.iou for r in warm.history])\n"
+    )
+    assert _fresh(code).split() == ["True"] * 4

@@ -65,6 +65,9 @@ def test_run_json_records_inputs_settings_versions_and_files(finished_run):
     assert set(doc["files"]) == written - {"run.json"}
     assert {"mesh_0000.obj", "mesh_0006.obj", "mesh_0007.obj", "best.obj"} <= set(doc["files"])
     assert doc["status"] == "iterations" and doc["iterations"] == 7
+    # loading on first use (cold solvers, kernels) is recorded apart from the history
+    startup = json.loads((out / "history.json").read_text())["startup_seconds"]
+    assert doc["startup_seconds"] == startup >= 0.0
 
 
 def test_best_obj_is_the_best_iterations_mesh(finished_run):

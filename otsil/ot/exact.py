@@ -7,7 +7,6 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-import ot  # POT, the Python Optimal Transport library (not this sub-package)
 import scipy.sparse as sp
 
 from otsil.ot.gradient import cost_matrix
@@ -70,6 +69,8 @@ def solve_exact(
         If the network simplex does not reach optimality (pivot limit,
         infeasible or unbounded): an exact solver never returns a silent wrong answer.
     """
+    import ot  # POT (not this sub-package), on first use: slow to load, multiscale needs none
+
     t0 = time.perf_counter()
     x, a, y, b, p = check_problem(x, a, y, b, p)
     n, m = len(x), len(y)

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial.distance import cdist
 
 __all__ = [
     "barycenter",
@@ -44,6 +43,8 @@ def cost_matrix(x: np.ndarray, y: np.ndarray, p: int) -> np.ndarray:
     ``|x|² + |y|² − 2 x·y`` expansion of ``ot.dist``, which leaves tiny
     non-zero distances there.
     """
+    from scipy.spatial.distance import cdist  # on first use: the multiscale path needs none
+
     return cdist(x, y, "sqeuclidean" if p == 2 else "euclidean")
 
 

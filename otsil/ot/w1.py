@@ -43,10 +43,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-import ot  # POT, the Python Optimal Transport library (not this sub-package)
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
-from scipy.spatial.distance import cdist
 
 from otsil.ot.gradient import barycenter, gradient_p1, unit_weights
 from otsil.ot.grid import cell_index, pack_keys, ragged_arange
@@ -240,6 +237,8 @@ def _pairs_of_children(ei, ej, s_children, t_children):
 
 
 def _emd(ma, mb, C, duals=False):
+    import ot  # POT (not this sub-package), on first use: slow to load, multiscale needs none
+
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="numItermax reached", category=UserWarning)
         G, log = ot.emd(ma, mb, C, numItermax=10**9, log=True)
@@ -260,6 +259,8 @@ class _Pricing:
 
 
 def _pricing(S: _Nodes, T: _Nodes, opt: W1Options) -> _Pricing:
+    from scipy.spatial import cKDTree
+
     n, m = len(S.mass), len(T.mass)
     sc, tc = S.centroid, T.centroid
     full = n * m <= opt.full_pricing_entries
@@ -312,6 +313,8 @@ def _sparse_level(S: _Nodes, T: _Nodes, r, c, opt: W1Options, max_rounds: int = 
 
 def _violators_all(S: _Nodes, T: _Nodes, edges, duals, pr: _Pricing):
     """The most violated pair of every row and of every column (all pairs priced)."""
+    from scipy.spatial.distance import cdist
+
     sc, tc = S.centroid, T.centroid
     u, v = duals
     n, m = len(sc), len(tc)
@@ -365,6 +368,8 @@ def _solve_remainder(xs, A, ys, B, opt: W1Options) -> _NodePlan:
     (a node holding a single point has nothing to split) and the level is
     solved again, restricted to the children of the coarser plan's edges.
     """
+    from scipy.spatial.distance import cdist
+
     n, m = len(xs), len(ys)
     if n * m <= opt.exact_max_entries:
         G = _emd(A, B, cdist(xs, ys))
