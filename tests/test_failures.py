@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+import otsil
 from otsil import cli
 from otsil.errors import BehindCameraError, DivergedError, SolverError, solver_failures
 from otsil.integrators import LargeSteps
@@ -137,3 +138,22 @@ def test_cli_saves_the_finished_work_before_a_bug_propagates(tmp_path, capsys, m
     assert doc["iterations"] == 3
     assert {"final.obj", "best.obj", "mesh_0002.obj"} <= set(doc["files"])
     assert load_mesh(out / "final.obj").n_vertices == load_mesh(out / "best.obj").n_vertices
+
+
+def test_the_network_simplex_solvers_raise_solver_error_a_runtime_error(monkeypatch):
+    """Exact and W1 report a failed network simplex as SolverError themselves (so the loop
+    stops with its history); callers catching RuntimeError still catch it."""
+    import ot
+
+    assert issubclass(SolverError, RuntimeError)
+    rng = np.random.default_rng(6)
+    x, y = rng.uniform(0, 10, (60, 2)), rng.uniform(0, 10, (60, 2))
+    with pytest.raises(SolverError, match="numItermax"):
+        otsil.transport(x, None, y, None, solver="exact", num_iter_max=5)
+
+    def not_optimal(a, b, C, **options):
+        return np.zeros((len(a), len(b))), {"result_code": 0, "warning": "not optimal"}
+
+    monkeypatch.setattr(ot, "emd", not_optimal)
+    with pytest.raises(SolverError, match="W1 network simplex failed: not optimal"):
+        otsil.transport(x, None, y, None, p=1)

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from otsil.errors import SolverError
 from otsil.ot.gradient import cost_matrix
 from otsil.ot.result import DualPotentials, TransportResult, check_problem, result_from_plan
 
@@ -65,9 +66,10 @@ def solve_exact(
 
     Raises
     ------
-    RuntimeError
-        If the network simplex does not reach optimality (pivot limit,
-        infeasible or unbounded): an exact solver never returns a silent wrong answer.
+    otsil.errors.SolverError
+        If the network simplex does not reach optimality (pivot limit, infeasible
+        or unbounded): an exact solver never returns a silent wrong answer. It is
+        a ``RuntimeError``, and :func:`otsil.morph` stops on it keeping its history.
     """
     import ot  # POT (not this sub-package), on first use: slow to load, multiscale needs none
 
@@ -91,7 +93,7 @@ def solve_exact(
         warnings.filterwarnings("ignore", message="numItermax reached", category=UserWarning)
         G, log = ot.emd(a, b, C, numItermax=int(num_iter_max), log=True, potentials_init=init)
     if log["result_code"] != 1:
-        raise RuntimeError(
+        raise SolverError(
             f"exact transport (ot.emd) failed on a {n} x {m} problem: {log['warning']} "
             f"(num_iter_max={num_iter_max}); raise num_iter_max or use solver='sinkhorn'"
         )

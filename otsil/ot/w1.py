@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from otsil.errors import SolverError
 from otsil.ot.gradient import barycenter, gradient_p1, unit_weights
 from otsil.ot.grid import cell_index, pack_keys, ragged_arange
 from otsil.ot.options import make_options
@@ -243,7 +244,7 @@ def _emd(ma, mb, C, duals=False):
         warnings.filterwarnings("ignore", message="numItermax reached", category=UserWarning)
         G, log = ot.emd(ma, mb, C, numItermax=10**9, log=True)
     if log["result_code"] != 1:
-        raise RuntimeError(f"W1 network simplex failed: {log['warning']}")
+        raise SolverError(f"W1 network simplex failed: {log['warning']}")
     return (G, np.asarray(log["u"]), np.asarray(log["v"])) if duals else G
 
 
