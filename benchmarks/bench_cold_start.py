@@ -90,7 +90,10 @@ print(json.dumps({"startup": getattr(r, "startup", None), "iterations": its}))
 
 def _child(args: list[str], cwd: Path) -> tuple[float, float, str]:
     """Run one fresh interpreter; (wall s, child CPU s, stdout)."""
-    env = {**os.environ, "POT_BACKEND_DISABLE_PYTORCH": "1", "PYTHONDONTWRITEBYTECODE": "0"}
+    env = {**os.environ, "POT_BACKEND_DISABLE_PYTORCH": "1"}
+    # an installed package has its bytecode: let the trees write theirs (any value of
+    # PYTHONDONTWRITEBYTECODE, "0" included, stops that)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     env.pop("PYTHONPATH", None)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
@@ -206,8 +209,8 @@ def main() -> None:
     for k in keys:
         a, b = med[this][k], med[base][k]
         i = 1 if a[1] == a[1] else 0  # the ratio of CPU seconds where measured, else wall
-        ratio = b[i] / a[i] if a[i] > 0 else float("nan")
-        lines.append(f"| {k} | {cell(a)} | {cell(b)} | {ratio:.2f} |")
+        ratio = f"{b[i] / a[i]:.2f}" if a[i] > 0 and b[i] == b[i] else "–"
+        lines.append(f"| {k} | {cell(a)} | {cell(b)} | {ratio} |")
     lines += [
         "",
         "First run after extracting a tree (numba compiles and caches the loops), "
