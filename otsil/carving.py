@@ -159,7 +159,7 @@ def carve_views(
     keep = _save_rule(save)
     history, snapshots, faces = [], {0: mesh.vertices}, {0: mesh.faces}
     stopped, message, result = "iterations", "", None
-    done = 0
+    done, startup = 0, 0.0  # the phases' start-ups (what each first loads)
     cams = [c for c, _ in views]
     for k, phase in enumerate(schedule.phases):
         last = k == len(schedule.phases) - 1
@@ -177,13 +177,15 @@ def carve_views(
         history += [replace(r, iteration=r.iteration + done) for r in recs]
         mesh, done = result.mesh, done + result.history[-1].iteration
         stopped, message = result.stopped, result.message
+        startup += result.startup
         if stopped not in ("iterations", "stalled") or done >= iterations:
             break  # reached the target, stopped by the caller, diverged or failed
     snapshots[history[-1].iteration] = mesh.vertices
     first = result.views[0]
     return MorphResult(
-        mesh, snapshots, history, first.mask, first.camera, stopped, message, result.views, faces
-    )
+        mesh, snapshots, history, first.mask, first.camera, stopped, message, result.views, faces,
+        startup,
+    )  # fmt: skip
 
 
 def _run_phase(mesh, views, phase, budget, offset, last, schedule, keep, snapshots, callback,
