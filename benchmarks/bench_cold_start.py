@@ -60,6 +60,19 @@ for _ in range(2):
 print(json.dumps({"import": [t1 - t0, c1 - c0], "first": out[0], "second": out[1], "n": len(x)}))
 """
 
+#: The same first transport after ``otsil.ot.warm_up()`` (which loads the compiled loops
+#: ahead; absent in trees older than it, then nothing is measured).
+WARM_CHILD = TRANSPORT_CHILD.replace(
+    "t1, c1 = time.perf_counter(), time.process_time()\n",
+    "t1, c1 = time.perf_counter(), time.process_time()\n"
+    "import otsil.ot\n"
+    "if not hasattr(otsil.ot, 'warm_up'):\n"
+    "    print(json.dumps(None)); sys.exit()\n"
+    "w0, wc0 = time.perf_counter(), time.process_time()\n"
+    "otsil.ot.warm_up()\n"
+    "w1, wc1 = time.perf_counter(), time.process_time()\n",
+).replace('"n": len(x)}', '"n": len(x), "warm_up": [w1 - w0, wc1 - wc0]}')
+
 #: numba's share of the first transport: importing the compiled loops' module (and
 #: with it the package otsil.ot), then the first call of one cached kernel (numba sets
 #: up its typing and target contexts), then the first call of another.
@@ -115,6 +128,8 @@ def _measure(tree: Path) -> dict[str, tuple[float, float]]:
     morph_helped = _child(["-m", "otsil", "morph", "--help"], tree)
     _, _, out = _child(["-c", TRANSPORT_CHILD], tree)
     t = json.loads(out.splitlines()[-1])
+    _, _, out = _child(["-c", WARM_CHILD], tree)
+    w = json.loads(out.splitlines()[-1])
     _, _, out = _child(["-c", KERNEL_CHILD], tree)
     k = json.loads(out.splitlines()[-1])
     _, _, out = _child(["-c", MORPH_CHILD], tree)
@@ -131,6 +146,8 @@ def _measure(tree: Path) -> dict[str, tuple[float, float]]:
         "import + first transport": tuple(
             a + b for a, b in zip(t["import"], t["first"][:2], strict=True)
         ),
+        "otsil.ot.warm_up()": (nan, nan) if w is None else tuple(w["warm_up"]),
+        "first transport after warm_up()": (nan, nan) if w is None else tuple(w["first"][:2]),
         "of which: import otsil.ot (CPU)": (nan, k[0]),
         "of which: numba's set-up, first cached kernel (CPU)": (nan, k[1]),
         "of which: another cached kernel (CPU)": (nan, k[2]),
@@ -197,7 +214,9 @@ def main() -> None:
         "(defaults: hybrid, Large Steps): its start-up (what the first estimate loads, "
         "kept out of the history) and the sum of the stage seconds recorded for "
         "iterations 1 and 2. Targets: `import otsil` and `--help` ≤ 0.5 s; the first "
-        "transport ≤ 0.3 s; compiling and loading not counted in iteration 1.",
+        "transport ≤ 0.3 s once the compiled loops are loaded (`otsil.ot.warm_up()`, "
+        "which `otsil.morph` does by itself as its start-up); compiling and loading not "
+        "counted in iteration 1.",
         "",
         f"| | {this} | {base} | baseline / this |",
         "|---|---:|---:|---:|",

@@ -146,3 +146,31 @@ def test_a_cold_run_records_its_start_up_and_gives_the_warm_runs_result():
         "      [r.iou for r in cold.history] == [r.iou for r in warm.history])\n"
     )
     assert _fresh(code).split() == ["True"] * 4
+
+
+WARM_UP_CHILD = r"""
+import json
+import numpy as np
+import otsil.ot
+from otsil.ot import _loops
+
+otsil.ot.warm_up()
+loaded = {k.__name__ for k in _loops.KERNELS if k.signatures}
+r = np.arange(128) + 0.5
+X, Y = np.meshgrid(r, r)
+def disc(cx, cy):
+    inside = (X - cx) ** 2 + (Y - cy) ** 2 < 30.0**2
+    return np.column_stack([X[inside], Y[inside]])
+res = otsil.ot.transport(disc(56.0, 60.0), None, disc(72.0, 66.0), None, p=2)
+after = {k.__name__ for k in _loops.KERNELS if k.signatures}
+print(json.dumps({"solver": res.solver, "new": sorted(after - loaded), "loaded": len(loaded)}))
+"""
+
+
+def test_warm_up_loads_every_kernel_a_real_transport_calls():
+    # a kernel first called by the real problem would be loaded (or compiled) inside it,
+    # which is what warm_up exists to take out of the first transport
+    got = json.loads(_fresh(WARM_UP_CHILD).splitlines()[-1])
+    assert got["solver"] == "multiscale"
+    assert got["loaded"] > 0
+    assert got["new"] == []

@@ -2,12 +2,13 @@
 
 One entry point, :func:`transport`, dispatching through the solver table
 :data:`SOLVERS` (``exact``, ``sinkhorn``, ``multiscale``, ``w1``; ``auto`` picks
-one by :func:`choose_solver`). Modules: :mod:`~otsil.ot.result` (the result
-and the input checks), :mod:`~otsil.ot.gradient` (∇_x W_p^p and barycentres,
-shared by all solvers), :mod:`~otsil.ot.sinkhorn` (the one Sinkhorn loop and
-the dense solver), :mod:`~otsil.ot.exact`, :mod:`~otsil.ot.multiscale`,
-:mod:`~otsil.ot.w1`, :mod:`~otsil.ot.grid` (index helpers) and
-:mod:`~otsil.ot._loops` (compiled kernels).
+one by :func:`choose_solver`); :func:`warm_up` loads its compiled loops ahead.
+Modules: :mod:`~otsil.ot.result` (the result and the input checks),
+:mod:`~otsil.ot.gradient` (∇_x W_p^p and barycentres, shared by all solvers),
+:mod:`~otsil.ot.sinkhorn` (the one Sinkhorn loop and the dense solver),
+:mod:`~otsil.ot.exact`, :mod:`~otsil.ot.multiscale`, :mod:`~otsil.ot.w1`,
+:mod:`~otsil.ot.grid` (index helpers) and :mod:`~otsil.ot._loops` (compiled
+kernels).
 
 Conventions: positions in pixel units (pixel (i, j) has its centre at
 (j + 0.5, i + 0.5)); costs ``Σ P_ij |x_i − y_j|^p`` (W_p^p) in pixel^p;
@@ -23,6 +24,7 @@ from otsil.ot.api import (
     choose_solver,
     solver_options,
     transport,
+    warm_up,
 )
 from otsil.ot.exact import ExactOptions, transport_exact
 from otsil.ot.gradient import plan_gradient
@@ -63,4 +65,5 @@ __all__ = [
     "transport_exact",
     "transport_sinkhorn",
     "transport_w1",
+    "warm_up",
 ]

@@ -116,6 +116,40 @@ def _auto_options(picked: str, options: dict[str, Any]):
     return SOLVERS[picked].options(**{k: v for k, v in options.items() if k in mine})
 
 
+def warm_up() -> float:
+    """Load the compiled transport loops now, so that no later transport pays for it.
+
+    The first call of a cached numba kernel in a process sets up numba's typing
+    and target contexts, and a kernel missing from the cache is compiled (with
+    the one-line notice of :mod:`otsil.ot._numba_cache`). A script or a server
+    that wants its first :func:`transport` to cost what the later ones cost
+    calls this once after import; :func:`otsil.morph` keeps the same work out of
+    its first iteration by itself.
+
+    Returns
+    -------
+    float
+        The wall-clock seconds spent loading (near zero when already loaded).
+
+    Examples
+    --------
+    >>> from otsil.ot import warm_up
+    >>> warm_up() >= 0.0
+    True
+    """
+    import time
+
+    import numpy as np
+
+    t0 = time.perf_counter()
+    # a small problem on two offset squares runs the levels of the multiscale loop,
+    # so the kernels a real problem calls are loaded (or compiled) here once
+    r = np.arange(40) + 0.5
+    x = np.stack(np.meshgrid(r, r), axis=-1).reshape(-1, 2)
+    transport(x, None, x + 3.0, None, p=2, solver="multiscale")
+    return time.perf_counter() - t0
+
+
 def transport(
     x,
     a,
