@@ -12,7 +12,13 @@ Problems (deterministic):
   the frame) at 512², at IoU 0.47 / 0.24 / 0.06: a round source meeting a
   non-square target, barely overlapping at the last;
 - ``frame640x400``: a non-square frame (640 × 400), disc against a wide
-  ellipse at IoU 0.43.
+  ellipse at IoU 0.43;
+- ``sphere_<target>_<res>``: the pixel strategy's own problem (``PixelsW1``'s
+  samples and prepared target): a sphere rendered at ``res`` against a hard
+  target of :mod:`otsil.targets` at 512 px (``hand`` is 512 × 538, ``comb``
+  512 × 384), the mask pooled to the rendering's grid (non-uniform masses on
+  its boundary cells) when the rendering is coarser. These are the cases that
+  took seconds to minutes per call before the one-pass-per-cell-size schedule.
 
 Each (problem, solver) runs in its own subprocess so that peak memory (``ru_maxrss``)
 is that run's alone. Solvers: ``w1`` = ``otsil.transport(p=1, solver="auto")``;
@@ -24,9 +30,10 @@ Cost errors are relative to the reference; gradients are compared after splattin
 both fields on the source pixel grid and blurring with a 1.5 px Gaussian (W1
 plans are massively non-unique where shapes overlap).
 
-Run: ``python benchmarks/bench_w1.py [--quick] [--reuse-reference]`` (``--quick`` skips
-the references at 512², which take minutes; ``--reuse-reference`` takes them from an
-earlier run's files).
+Run: ``python benchmarks/bench_w1.py [--quick] [--reuse-reference] [--before DIR]``
+(``--quick`` skips the references at 512² and of the larger sphere problems, which
+take minutes; ``--reuse-reference`` takes them from an earlier run's files;
+``--before`` also times otsil imported from an older tree, e.g. a ``git archive``).
 """
 
 from __future__ import annotations
@@ -73,9 +80,37 @@ def pixels(mask, scale=1.0):
 STRATEGY = {"strategy256_iou90": 0.01, "strategy256_iou60": 0.08, "strategy256_iou30": 0.16}
 
 
+def strategy_problem(name):
+    """The pixel strategy's transport problem: sphere samples against a hard target."""
+    from otsil import Camera, shapes
+    from otsil.metrics import iou
+    from otsil.raster import rasterize_mask
+    from otsil.strategies import PixelsW1
+    from otsil.targets import target_mask
+
+    _, target, res = name.split("_")
+    mask = target_mask(target, 512)
+    camera = Camera.default((mask.shape[1], mask.shape[0]))
+    strategy = PixelsW1(resolution=int(res))
+    mesh = shapes.sphere(4)
+    t = strategy.prepare_target(mask, camera)
+    s = strategy.sample(mesh, camera)
+    render = strategy._render_camera(camera)
+    overlap = iou(rasterize_mask(mesh, camera), mask)
+    scale = camera.width / render.width
+    desc = (
+        f"pixel strategy, sphere at {render.width}×{render.height} vs {target} "
+        f"{camera.width}×{camera.height}, IoU {overlap:.2f}"
+    )
+    return s.positions, s.masses, t.points, t.masses, max(render.resolution), scale, desc
+
+
 def problem(name):
     """(x, a, y, b, grid_res, grid_scale, description)."""
     from otsil.distribution import coarsen_mask
+
+    if name.startswith("sphere_"):
+        return strategy_problem(name)
 
     if name.startswith("px512_wide") or name == "frame640x400":
         h, w = (400, 640) if name == "frame640x400" else (512, 512)
@@ -114,17 +149,30 @@ PROBLEMS = [
     "px512_wide_iou24",
     "px512_wide_iou06",
     "frame640x400",
+    "sphere_hand_512",
+    "sphere_hand_256",
+    "sphere_letter-k_512",
+    "sphere_letter-k_256",
+    "sphere_comb_512",
+    "sphere_dumbbell_512",
 ]
 
 
 def run_one(name, solver):
+    import os
     import resource
 
+    if solver == "before":  # the same solve with otsil imported from an older tree
+        sys.path.insert(0, os.environ["OTSIL_BEFORE"])
     x, a, y, b, _, _, _ = problem(name)
+    if solver in ("w1", "before"):  # a warm process, as in the morph loop: first-call costs apart
+        from otsil.ot import transport
+
+        transport(x[::50], None, y[::50], None, p=1, solver="auto")
     ru = resource.getrusage(resource.RUSAGE_SELF)
     cpu0 = ru.ru_utime + ru.ru_stime
     t = time.perf_counter()
-    if solver == "w1":
+    if solver in ("w1", "before"):
         from otsil.ot import transport
 
         r = transport(x, a, y, b, p=1, solver="auto")
@@ -161,6 +209,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--one", nargs=3)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument(
+        "--before",
+        metavar="DIR",
+        help="also time otsil imported from DIR (an older checkout), one run per problem",
+    )
+    ap.add_argument("--only", help="comma-separated problems (default: all)")
     ap.add_argument("--repeat", type=int, default=3, help="w1 runs per problem (median time)")
     ap.add_argument(
         "--reuse-reference",
@@ -175,16 +229,22 @@ def main():
     from _results import write_section
 
     rows = []
-    for name in PROBLEMS:
+    if args.before:
+        import os
+
+        os.environ["OTSIL_BEFORE"] = str(Path(args.before).resolve())
+    for name in args.only.split(",") if args.only else PROBLEMS:
         x, _, y, _, res, scale, desc = problem(name)
         n, m = len(x), len(y)
         ref = {"skipped": "quick"}
         cached = RES_DIR / f"{name}__reference.json"
         if args.reuse_reference and cached.exists():
             ref = json.loads(cached.read_text())
-        elif not (args.quick and n * m > 10**9):
+        elif not (args.quick and n * m > (10**8 if name.startswith("sphere_") else 10**9)):
             ref = subprocess_run(name, "reference", 1800)
         runs = {"w1": [subprocess_run(name, "w1", 600) for _ in range(args.repeat)]}
+        if args.before:
+            runs["before"] = [subprocess_run(name, "before", 900)]
         if n * m <= 6 * 10**7:
             runs["emd"] = [subprocess_run(name, "emd", 1800)]
         runs["reference"] = [ref]
@@ -194,14 +254,18 @@ def main():
                 rows.append(f"| {desc} | {n} × {m} | {solver} | {outs[0]['skipped']} | | | | | |")
                 continue
             o = sorted(ok, key=lambda o: o["seconds"])[len(ok) // 2]
-            if "skipped" in ref:
+            before = runs.get("before", [{}])[0]
+            if "skipped" in ref and "cost" in before and solver == "w1":
+                err, cos = f"{o['cost'] / before['cost'] - 1:+.1e} vs before", "n/a"
+            elif "skipped" in ref:
                 err = cos = "n/a"
             else:
                 err = f"{o['cost'] / ref['cost'] - 1:+.1e}"
                 s1 = smoothed(x, np.array(o["grad"]), res, scale)
                 s2 = smoothed(x, np.array(ref["grad"]), res, scale)
                 cos = f"{s1 @ s2 / np.linalg.norm(s1) / np.linalg.norm(s2):.5f}"
-            label = "reference (certified exact)" if solver == "reference" else o["solver"]
+            label = {"reference": "reference (certified exact)", "before": "before: " + o["solver"]}
+            label = label.get(solver, o["solver"])
             rows.append(
                 f"| {desc} | {n} × {m} | {label} | {o['seconds']:.3f} | {o['cpu']:.3f} | "
                 f"{o['peak_mib']:.0f} | {err} | {cos} | {o['error']:.1e} |"
@@ -213,9 +277,14 @@ def main():
             "(common-mass reduction + adaptive multiscale exact solves, `otsil.ot.w1`) vs POT "
             "`ot.emd` on the full dense problem where it fits. Reference: `transport_w1` "
             "with no coarse nodes and every pair priced (certified exact W1). Time: median "
-            f"of {args.repeat} cold runs (subprocesses, peak RSS of that process; CPU s = user + "
+            f"of {args.repeat} runs, each in a fresh subprocess warmed by one small solve "
+            "(peak RSS "
+            "of that process; CPU s = user + "
             "system time of the solve, less sensitive to other load on the machine). "
             "Gradient cosine after a 1.5 px Gaussian on the source pixel grid. "
+            "Where the reference is skipped, the cost error is against the `before` run when "
+            "that solved the same problem (the sphere problems' renders changed for non-square "
+            "targets: there `before` is the old strategy's own problem). "
             "`error` = the solver's own estimate (a bound on the binning error of node "
             "pairs kept coarse; 0 = exact path).",
             "",

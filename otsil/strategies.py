@@ -438,7 +438,10 @@ class Pixels(Strategy):
         How each pixel's vector is backprojected at each face in its visual cone.
     resolution : int or (W, H) or None
         Rendering resolution of the source silhouette (the paper uses 128² to
-        512², Fig. 2); the camera's own when that is coarser, or when None.
+        512², Fig. 2); the camera's own when that is coarser, or when None. An
+        int is the longer side: the camera's W × H divided by the integer k
+        nearest ``max(W, H) / resolution`` that divides both (so a square
+        camera at 1024 and 256 renders at 256²).
         Positions are always in the camera's pixel units. When the rendering
         is an integer fraction 1/k of the camera's resolution, the target mask
         is pooled to k×k cells (mass-preserving, points at the cells'
@@ -542,9 +545,16 @@ class Pixels(Strategy):
     def _render_camera(self, camera: Camera) -> Camera:
         if self.resolution is None:
             return camera
-        w, h = (
-            (self.resolution, self.resolution) if np.isscalar(self.resolution) else self.resolution
-        )
+        if np.isscalar(self.resolution):
+            # the camera's pixels pooled k×k with one integer k: square rendering pixels
+            # on the target's grid, whatever the camera's aspect (a separate scale per
+            # axis would stretch the rendering against the positions' units)
+            k = max(1, int(round(max(camera.width, camera.height) / self.resolution)))
+            while camera.width % k or camera.height % k:
+                k -= 1
+            w, h = camera.width // k, camera.height // k
+        else:
+            w, h = self.resolution
         if w >= camera.width and h >= camera.height:
             return camera  # never render finer than the camera sees
         return camera.with_resolution((w, h))

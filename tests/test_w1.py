@@ -155,6 +155,43 @@ def test_multiscale_path_near_exact(source):
     assert cos > 0.99
 
 
+def pooled(mask, k):
+    """``mask`` pooled k×k: cell mass centroids and masses (the pixel strategy's target)."""
+    from otsil.distribution import coarsen_mask
+
+    return coarsen_mask(mask, k)
+
+
+@pytest.mark.parametrize(
+    "budget", [dict(), dict(max_rounds=1, level_rounds=1), dict(max_nodes=300)]
+)
+def test_multiscale_on_pooled_target_near_exact(budget):
+    # the pixel strategy's case: source pixel centres at spacing 2, target pooled 2×2
+    # (non-uniform masses on the boundary cells, centroids off the lattice), overlapping
+    yy, xx = np.mgrid[:96, :96] + 0.5
+    target = np.hypot(xx - 50, (yy - 46) * 1.4) < 30
+    x = disc(48, 23.0, 24.0, 15.0) * 2.0
+    y, b = pooled(target, 2)
+    exact = transport_w1(x, None, y, b, exact_max_entries=10**9)
+    fast = transport_w1(x, None, y, b, exact_max_entries=0, coarse_max_entries=300, **budget)
+    assert exact.solver == "w1-exact" and fast.solver == "w1-multiscale"
+    a = np.full(len(x), 1 / len(x))
+    assert marginal_error(fast.plan, a, b / b.sum()) < 1e-12  # feasible whatever the budget
+    _, _, plan_cost = plan_gradient(x, y, fast.plan, 1)
+    # an upper bound (feasible plan); measured +0.24% at the defaults, +2.7% with one
+    # pricing round per level, +0.8% with the refinement stopped by max_nodes
+    assert exact.cost - 1e-12 <= plan_cost <= exact.cost * (1.005 if not budget else 1.05)
+    assert fast.cost == pytest.approx(plan_cost, rel=1e-9, abs=fast.cost_error_bound)
+
+
+@pytest.mark.parametrize("name", ["max_rounds", "level_rounds", "max_nodes"])
+def test_round_and_node_budgets_must_be_positive_integers(name):
+    x = disc(16, 8.0, 8.0, 4.0)
+    for bad in (0, 1.5):
+        with pytest.raises(ValueError, match=name):
+            transport_w1(x, None, x + 1.0, None, **{name: bad})
+
+
 def test_deterministic():
     x = blob(48, 24.0, 23.0, 15.0, 5, 0.2)
     y = disc(48, 24.0, 24.0, 14.0)

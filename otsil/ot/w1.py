@@ -14,15 +14,17 @@ Two facts make large W1 problems between pixel sets tractable:
    their intersection) is left to transport.
 2. **Adaptive multiscale exact solves.** The remainder is binned on nested
    square grids (cells of 2^k pixels at their mass centroids). The coarsest
-   level is solved exactly (``ot.emd``); each finer level splits only the cells
-   whose mass travels less than ``kappa`` cell sizes (far transport is already
+   level is solved exactly (``ot.emd``); each finer level halves the cell size and
+   splits only the cells of that size whose mass travels less than ``kappa`` cell
+   sizes (far transport is already
    accurate at the coarse level: binning errors are second order in
    cell/distance there), and is solved exactly by POT's sparse network simplex
    restricted to the children of the coarser plan's support, with column
    generation: the solve's dual potentials price neighbouring pairs and pairs
-   with negative reduced cost are added until none is left (all pairs are
-   priced on small levels, which are then exact). The finest nodes' plan is
-   spread over their pixels proportionally to mass.
+   with negative reduced cost are added (all pairs are priced on small levels,
+   which are then exact). A level that is refined further gets ``level_rounds``
+   such rounds, the finest ``max_rounds`` (a budget: the plan stays feasible).
+   The finest nodes' plan is spread over their pixels proportionally to mass.
 
 The returned plan (when formed) is feasible, with exact marginals, so its
 cost is an upper bound on W1; the reported cost equals it up to the
@@ -82,12 +84,18 @@ class W1Options:
     full_pricing_entries: int = 200_000
     neighbours: int = 4
     dilate: int = 0
+    level_rounds: int = 2
+    max_rounds: int = 4
+    max_nodes: int = 40_000
 
     def __post_init__(self):
         if not (np.isfinite(self.atol) and self.atol > 0):
             raise ValueError(f"atol must be a positive number of pixels, got {self.atol!r}")
         if self.kappa <= 0:
             raise ValueError(f"kappa must be positive, got {self.kappa!r}")
+        for name in ("level_rounds", "max_rounds", "max_nodes"):
+            if not (isinstance(getattr(self, name), int | np.integer) and getattr(self, name) >= 1):
+                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -272,15 +280,18 @@ def _pricing(S: _Nodes, T: _Nodes, opt: W1Options) -> _Pricing:
     return _Pricing(full, nb_s, nb_t, -1e-9 * max(scale, 1.0))
 
 
-def _sparse_level(S: _Nodes, T: _Nodes, r, c, opt: W1Options, max_rounds: int = 20):
+def _sparse_level(S: _Nodes, T: _Nodes, r, c, opt: W1Options, max_rounds: int):
     """Exact OT between nodes by sparse network simplex, with column generation.
 
     Starts from the candidate edges (r, c); after each solve the dual potentials
     (u, v) price the pairs in a pricing set and edges with negative reduced cost
-    ``|X_i − Y_j| − u_i − v_j`` are added, until none is left. The pricing set is
-    all pairs when ``n·m ≤ full_pricing_entries`` (then the level is solved
-    exactly), else the support dilated by each node's ``neighbours`` nearest
-    same-side nodes (local optimality only). Returns the edges ``(ei, ej, w)``.
+    ``|X_i − Y_j| − u_i − v_j`` are added, until none is left or after
+    ``max_rounds`` solves. The pricing set is all pairs when
+    ``n·m ≤ full_pricing_entries`` (then the level is solved exactly), else the
+    support dilated by each node's ``neighbours`` nearest same-side nodes (local
+    optimality only). Returns the edges ``(ei, ej, w)``, the candidate edges
+    ``(r, c)`` (including the violators of the last solve, so a later call resumes
+    the generation) and whether no violator was left.
     """
     n, m = len(S.mass), len(T.mass)
     sc, tc = S.centroid, T.centroid
@@ -305,9 +316,9 @@ def _sparse_level(S: _Nodes, T: _Nodes, r, c, opt: W1Options, max_rounds: int = 
         # feasibility), so violators are new edges
         new = np.unique(nr * m + nc)
         if len(new) == 0:
-            break
+            return ei, ej, w, (r, c), True
         r, c = np.concatenate([r, new // m]), np.concatenate([c, new % m])
-    return ei, ej, w
+    return ei, ej, w, (r, c), False
 
 
 def _violators_all(S: _Nodes, T: _Nodes, edges, duals, pr: _Pricing):
@@ -361,9 +372,11 @@ def _solve_remainder(xs, A, ys, B, opt: W1Options) -> _NodePlan:
     """Plan of the remainder between nodes: one exact solve when small, else coarse to fine.
 
     The coarsest grid small enough for a dense exact solve is solved first;
-    then every node whose mass travels less than ``kappa`` cell sizes is split
-    (a node holding a single point has nothing to split) and the level is
-    solved again, restricted to the children of the coarser plan's edges.
+    then, one cell size at a time, every node of that size whose mass travels
+    less than ``kappa`` cell sizes is split (a node holding a single point has
+    nothing to split) and the level is solved again, restricted to the
+    children of the coarser plan's edges, until no node splits or the next
+    level would exceed ``max_nodes``.
     """
     n, m = len(xs), len(ys)
     if n * m <= opt.exact_max_entries:
@@ -384,26 +397,36 @@ def _solve_remainder(xs, A, ys, B, opt: W1Options) -> _NodePlan:
     T = _nodes(ys, B, t_size, cell_index(ys, origin, size))
     G = _emd(S.mass, T.mass, cdist(S.centroid, T.centroid))
     ei, ej = np.nonzero(G)
-    w, levels = G[ei, ej], 1
-    while True:
-        split_s, split_t = _to_split(S, T, (ei, ej), opt.kappa)
+    w, levels, settled = G[ei, ej], 1, True
+    while size > 1:
+        # one pass per cell size: only the nodes of the current size may split,
+        # a node kept coarse stays so (a cascade of re-splits after each re-solve
+        # cost many levels that each split a handful of nodes)
+        split_s, split_t = _to_split(S, T, (ei, ej), opt.kappa, size)
         if not (split_s.any() or split_t.any()):
             break
-        s_size = np.where(split_s[S.of_point], s_size // 2, s_size)
-        t_size = np.where(split_t[T.of_point], t_size // 2, t_size)
-        S2 = _nodes(xs, A, s_size, cell_index(xs, origin, s_size[:, None]))
-        T2 = _nodes(ys, B, t_size, cell_index(ys, origin, t_size[:, None]))
+        s_new = np.where(split_s[S.of_point], s_size // 2, s_size)
+        t_new = np.where(split_t[T.of_point], t_size // 2, t_size)
+        S2 = _nodes(xs, A, s_new, cell_index(xs, origin, s_new[:, None]))
+        T2 = _nodes(ys, B, t_new, cell_index(ys, origin, t_new[:, None]))
+        if len(S2.mass) + len(T2.mass) > opt.max_nodes:
+            break  # the finer level would be too large: keep this one (see max_nodes)
         s_ch = _children(S.of_point, S2.of_point, int(S.of_point.max()) + 1)
         t_ch = _children(T.of_point, T2.of_point, int(T.of_point.max()) + 1)
         r, c = _pairs_of_children(ei, ej, s_ch, t_ch)
-        S, T = S2, T2
-        ei, ej, w = _sparse_level(S, T, r, c, opt)
+        S, T, size, s_size, t_size = S2, T2, size // 2, s_new, t_new
+        # a level that will be refined only guides the next one's candidates: a
+        # few pricing rounds do (its children are priced again there)
+        ei, ej, w, cand, settled = _sparse_level(S, T, r, c, opt, opt.level_rounds)
         levels += 1
+    if not settled:  # the last level is the answer: finish its column generation
+        ei, ej, w, _, _ = _sparse_level(S, T, *cand, opt, opt.max_rounds)
     return _NodePlan(S, T, ei, ej, w, levels, False)
 
 
-def _to_split(S: _Nodes, T: _Nodes, edges, kappa: float):
-    """Nodes whose mass travels less than ``kappa`` cell sizes and hold several points."""
+def _to_split(S: _Nodes, T: _Nodes, edges, kappa: float, size: int):
+    """Nodes of cell ``size`` whose mass travels less than ``kappa`` cell sizes and hold
+    several points."""
     ei, ej = edges
     d = np.linalg.norm(S.centroid[ei] - T.centroid[ej], axis=1)
     ds = np.full(len(S.mass), np.inf)
@@ -412,8 +435,8 @@ def _to_split(S: _Nodes, T: _Nodes, edges, kappa: float):
     np.minimum.at(dt, ej, d)
     count_s = np.bincount(S.of_point, minlength=len(S.mass))
     count_t = np.bincount(T.of_point, minlength=len(T.mass))
-    split_s = (S.size > 1) & (ds < kappa * S.size) & (count_s > 1)
-    split_t = (T.size > 1) & (dt < kappa * T.size) & (count_t > 1)
+    split_s = (S.size == size) & (ds < kappa * size) & (count_s > 1)
+    split_t = (T.size == size) & (dt < kappa * size) & (count_t > 1)
     return split_s, split_t
 
 
@@ -493,6 +516,21 @@ def transport_w1(x, a, y, b, *, warm_start=None, **options) -> TransportResult:
         dilate : int
             Nearest neighbours added to the candidate edges before the first solve
             of a level (0: pricing adds what is missing).
+        level_rounds : int
+            Pricing rounds (sparse solves) of a level that is refined further: its
+            plan only proposes the next level's candidate edges, which are priced
+            again there.
+        max_rounds : int
+            Pricing rounds of the finest level, resumed from where its first
+            ``level_rounds`` stopped (it stops earlier when no pair is violated).
+            The plan is feasible whatever the rounds, so its cost bounds W1 from
+            above; more rounds bring it down to the local optimum. Accuracy
+            against the certified exact reference: ``benchmarks/RESULTS.md``.
+        max_nodes : int
+            Refinement stops before a level with more nodes than this (both sides
+            together); the pixels of the nodes kept coarse are spread as for far
+            pairs (the ``cost_error_bound`` accounts for them). It bounds the time
+            when the two sides share no pixel positions and everything is near.
 
     Returns
     -------
