@@ -699,12 +699,15 @@ class Pixels(Strategy):
             pool = sp.coo_matrix(  # duplicates add up in products: no conversion needed
                 (np.repeat(weight, 3) / n_cov[vert], (vert, np.repeat(s, 3))), shape=(n_v, n)
             )
-            idx = np.arange(n_v)
-            back = _sparse_blocks(blocks, idx, idx, np.ones(n_v), (3 * n_v, 2 * n_v))
+            # one 3×2 block per vertex: applied blockwise, no sparse matrix to build
             return LinearOperator(
                 (3 * n_v, 2 * n),
-                matvec=lambda x: back @ (pool @ np.reshape(x, (n, 2))).ravel(),
-                rmatvec=lambda y: (pool.T @ np.reshape(back.T @ np.ravel(y), (n_v, 2))).ravel(),
+                matvec=lambda x: np.einsum(
+                    "vij,vj->vi", blocks, pool @ np.reshape(x, (n, 2))
+                ).ravel(),
+                rmatvec=lambda y: (
+                    pool.T @ np.einsum("vij,vi->vj", blocks, np.reshape(y, (n_v, 3)))
+                ).ravel(),
                 dtype=np.float64,
             )
         to_faces = _sparse_blocks(blocks, face, s, weight, (3 * n_f, 2 * n))
