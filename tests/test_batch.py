@@ -227,7 +227,8 @@ def test_executor_choices_are_checked(tmp_path, capsys):
     argv = ["experiment", "animation", "--workers", "2", "--out", str(tmp_path / "a")]
     assert cli.main(argv) == 2  # refused before a cluster starts
     assert "runs one morph at a time" in capsys.readouterr().err
-    assert sweeps() == ["integrators", "metamorphosis", "resolution", "shape-from-silhouettes"]
+    assert sweeps() == ["disjoint", "integrators", "metamorphosis", "readings", "resolution",
+                        "shape-from-silhouettes", "step-sizes"]  # fmt: skip
 
 
 def test_an_unrelated_non_empty_folder_is_refused(tmp_path):
