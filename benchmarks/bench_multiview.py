@@ -58,12 +58,29 @@ def held_out_iou(mesh, truth, cameras) -> float:
     return float(np.mean([iou(rasterize(mesh, c).mask, rasterize(truth, c).mask) for c in cameras]))
 
 
+def _structure(mesh, truth) -> dict:
+    """The ``otsil.quality`` measures of one mesh (it shares no faces with the sphere).
+
+    ``volume`` is the signed volume over the truth's: a surface turned inside
+    out in places encloses less, or negative, volume.
+    """
+    from otsil.quality import count_self_intersections, min_angles, signed_volume, small_face_share
+
+    return {
+        "self_intersections": count_self_intersections(mesh),
+        "small_faces": small_face_share(mesh),
+        "min_angle_p10": float(np.percentile(min_angles(mesh), 10)),
+        "volume": signed_volume(mesh.vertices, mesh.faces)
+        / signed_volume(truth.vertices, truth.faces),
+    }
+
+
 def _run(label, truth, views, test, **kw):
     t, c = time.perf_counter(), time.process_time()
     r = morph("sphere", views, save=None, **kw)
     wall, cpu = time.perf_counter() - t, time.process_time() - c
     n = r.history[-1].iteration
-    return {
+    return {**_structure(r.mesh, truth),
         "method": label, "held_out_iou": held_out_iou(r.mesh, truth, test),
         "train_iou": float(r.iou[-1]), "iterations": n, "vertices": r.mesh.n_vertices,
         "cpu_s_per_it": cpu / max(n, 1), "wall_s_per_it": wall / max(n, 1),
@@ -96,22 +113,25 @@ def bench(model: str, iters: int, old: bool = True):
 def table(results, iters) -> str:
     lines = [
         "| model | method | held-out IoU | hull − 0.02 met | train IoU | iterations | vertices "
-        "| CPU s / it | wall s / it | remeshed at | stopped |",
-        "|---|---|---:|:-:|---:|---:|---:|---:|---:|---|---|",
+        "| CPU s / it | wall s / it | self-int. pairs | faces < 10% median | min angle p10 "
+        "| volume / truth's | remeshes | stopped |",
+        "|---|---|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for model, rows in results.items():
         hull = rows[0]["held_out_iou"]
         for r in rows:
             if r["method"] == "visual hull":
                 lines.append(f"| {model} | visual hull (192³) | {hull:.3f} | | | | | "
-                             f"({r['cpu_s']:.1f} CPU s) | | | |")  # fmt: skip
+                             f"({r['cpu_s']:.1f} CPU s) | | | | | | | |")  # fmt: skip
                 continue
             ok = "✓" if r["held_out_iou"] >= max(0.93, hull - 0.02) else "✗"
             lines.append(
                 f"| {model} | {r['method']} | **{r['held_out_iou']:.3f}** | {ok} | "
                 f"{r['train_iou']:.3f} | {r['iterations']} | {r['vertices']} | "
                 f"{r['cpu_s_per_it']:.2f} | {r['wall_s_per_it']:.2f} | "
-                f"{r['remeshed_at']} | {r['stopped']} |"
+                f"{r['self_intersections']} | {100 * r['small_faces']:.1f}% | "
+                f"{r['min_angle_p10']:.1f}° | {r['volume']:.3f} | {len(r['remeshed_at'])} | "
+                f"{r['stopped']} |"
             )
     return "\n".join(lines)
 

@@ -21,14 +21,23 @@ was measured with them: ``docs/results.md`` (several views with the defaults).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from typing import ClassVar
 
 import numpy as np
 
 from otsil.mesh import Mesh
 
-__all__ = ["Phase", "CarvingSchedule", "DEFAULT_PHASES", "carve_views", "refine_for_views"]
+__all__ = [
+    "Phase",
+    "CarvingSchedule",
+    "ContourTransport",
+    "DEFAULT_PHASES",
+    "carve_views",
+    "refine_for_views",
+]
 
 
 @dataclass(frozen=True)
@@ -47,6 +56,9 @@ class Phase:
         Groove-filling gain of the ``"rim"`` rule (``combine_options["fill"]``).
     refine : bool
         Remesh to the image-space edge length before the phase starts.
+    remesh_every : int or None
+        Also remesh every this many iterations during the phase (None: never),
+        so faces stretched into a growing part are split again.
     share : float
         Largest share of the whole iteration budget the phase may take (the
         last phase takes what is left).
@@ -59,6 +71,7 @@ class Phase:
     lambda_: float = 19.0
     fill: float = 1.0
     refine: bool = False
+    remesh_every: int | None = None
     share: float = 1.0
 
 
@@ -98,6 +111,81 @@ class CarvingSchedule:
         p = self.patience
         if isinstance(p, bool) or int(p) != p or p < 1:
             raise ValueError(f"patience must be a positive integer, got {self.patience!r}")
+        for phase in self.phases:
+            e = phase.remesh_every
+            if e is not None and (isinstance(e, bool) or int(e) != e or e < 1):
+                raise ValueError(
+                    f"phase {phase.name!r}: remesh_every must be a positive integer or None, "
+                    f"got {e!r}"
+                )
+
+
+@dataclass(frozen=True)
+class ContourTransport:
+    """A velocity estimator for one view: faded transport plus the contour force.
+
+    ``min(1, (1 − IoU) / fade) · transport + gain · force``, with the transport
+    that of the centroid strategy (:class:`otsil.strategies.Centroids`, masses
+    ``weights``), the force :func:`otsil.multiview.contour_force` of the view's
+    target (``reach`` pixels at most) and the IoU the view's own at the
+    camera's resolution. The transport places the mass while the silhouette
+    is far off; the force, kept by the ``"rim"`` rule only on the view's
+    outline, pulls that outline onto the target's, which the transport alone
+    leaves a few pixels short in thin parts (the mass of a limb's few pixels
+    is small against the body's).
+
+    Parameters
+    ----------
+    gain : float
+        Weight of the force (pixels of outline motion per unit step).
+    reach : float
+        Largest force in pixels.
+    fade : float
+        0: the transport always at full weight.
+    weights : {"area", "uniform"}
+        The centroids' masses.
+    """
+
+    name: ClassVar[str] = "contour"
+    summary: ClassVar[str] = "centroids transport plus the contour force (several views)"
+    gain: float = 1.0
+    reach: float = 8.0
+    fade: float = 0.2
+    weights: str = "area"
+
+    def __post_init__(self):
+        for name in ("gain", "reach", "fade"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a non-negative number, got {value!r}")
+        if self.weights not in ("area", "uniform"):
+            raise ValueError(f"weights must be 'area' or 'uniform', got {self.weights!r}")
+
+    def velocity(self, mesh: Mesh, camera, target, *, solver: str = "auto", warm_start=None,
+                 **transport_options):  # fmt: skip
+        """The estimate of :class:`otsil.strategies.Centroids` with the force added."""
+        from otsil.estimator import Target, VelocityEstimate
+        from otsil.metrics import iou
+        from otsil.multiview import contour_force, signed_distance
+        from otsil.raster import rasterize_mask
+        from otsil.strategies import Centroids
+
+        t = Target.coerce(target)
+        if t.mask is None:
+            raise ValueError("the contour force needs a target mask, not (points, masses)")
+        est = Centroids(weights=self.weights).velocity(
+            mesh, camera, t, solver=solver, warm_start=warm_start, **transport_options
+        )
+        t0 = time.perf_counter()
+        rendered = rasterize_mask(mesh, camera)
+        weight = 1.0 if self.fade == 0 else min(1.0, (1.0 - iou(rendered, t.mask)) / self.fade)
+        force = contour_force(mesh, camera, signed_distance(t.mask), self.reach, rendered=rendered)
+        seconds = dict(est.seconds)
+        seconds["lift"] = seconds.get("lift", 0.0) + time.perf_counter() - t0
+        return VelocityEstimate(
+            weight * est.velocity + self.gain * force, est.cost, est.n_samples, est.n_targets,
+            seconds, est.transport, est.samples, est.warm_start,
+        )  # fmt: skip
 
 
 def refine_for_views(mesh: Mesh, cameras: Sequence, edge_pixels: float) -> Mesh:
@@ -173,6 +261,7 @@ def carve_views(
         result = _run_phase(mesh, views, phase, end - done, done, last, schedule, keep,
                             snapshots, callback, target_iou, patience, min_delta, solver,
                             transport_options, progress, combine, combine_options)  # fmt: skip
+        faces.update({done + it: f for it, f in result.faces.items() if it > 0})
         recs = result.history if not history else result.history[1:]
         history += [replace(r, iteration=r.iteration + done) for r in recs]
         mesh, done = result.mesh, done + result.history[-1].iteration
@@ -199,12 +288,34 @@ def _run_phase(mesh, views, phase, budget, offset, last, schedule, keep, snapsho
         return callback is not None and bool(callback(replace(record, iteration=it), m))
 
     return morph(
-        mesh, list(views), strategy=phase.strategy, strategy_options=phase.strategy_options,
+        mesh, list(views), strategy=_ESTIMATORS.get(phase.strategy, phase.strategy),
+        strategy_options=phase.strategy_options,
         integrator="largesteps", integrator_options={"lr": phase.lr, "lambda_": phase.lambda_},
         iterations=budget, normalize=False, target_iou=target_iou,
         patience=patience if last else schedule.patience,
         min_delta=min_delta if last else schedule.min_delta,
         save=None, callback=hook, solver=solver, transport_options=transport_options,
         progress=progress, combine=combine,
-        combine_options={"fill": phase.fill, **(combine_options or {})}, refine=None,
+        combine_options={"fill": phase.fill, **(combine_options or {})},
+        refine=_ViewRemesher(tuple(c for c, _ in views), schedule.edge_pixels, phase.remesh_every)
+        if phase.remesh_every else None,
     )  # fmt: skip
+
+
+#: Estimators of this module a :class:`Phase` may name besides :data:`otsil.STRATEGIES`.
+_ESTIMATORS = {"contour": ContourTransport}
+
+
+@dataclass(frozen=True)
+class _ViewRemesher:
+    """A :class:`otsil.morph.Refiner`: :func:`refine_for_views` every ``every`` iterations."""
+
+    cameras: tuple
+    edge_pixels: float
+    every: int
+
+    def __call__(self, record, mesh: Mesh) -> Mesh | None:
+        it = record.iteration
+        if it == 0 or it % self.every:
+            return None
+        return refine_for_views(mesh, self.cameras, self.edge_pixels)

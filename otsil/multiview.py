@@ -22,6 +22,8 @@ __all__ = [
     "RIM_WIDTH",
     "GROOVE_FILL",
     "rim_distance",
+    "signed_distance",
+    "contour_force",
     "groove_fill",
     "vertex_normals",
     "combine_velocities",
@@ -404,3 +406,69 @@ def _view_point(entry: dict, key: str, where: str) -> tuple[float, float, float]
     if len(point) != 3 or not np.all(np.isfinite(point)):
         raise ValueError(f"{where}, key {key!r}: expected {VIEW_KEYS[key]}, got {value!r}")
     return point
+
+
+def signed_distance(mask: np.ndarray) -> np.ndarray:
+    """Signed distance (H, W) in pixels from each pixel centre to the mask's outline.
+
+    Positive inside the mask, negative outside; the outline runs half a pixel
+    from the centres on either side of it, so a pixel next to it is at ±0.5.
+    An empty or full mask has no outline: every value is then −inf or +inf.
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    mask = np.asarray(mask, dtype=bool)
+    if not mask.any():
+        return np.full(mask.shape, -np.inf)
+    if mask.all():
+        return np.full(mask.shape, np.inf)
+    return np.where(mask, distance_transform_edt(mask) - 0.5, 0.5 - distance_transform_edt(~mask))
+
+
+def contour_force(
+    mesh: Mesh, camera: Camera, sdf: np.ndarray, reach: float = 8.0, *, rendered=None
+) -> np.ndarray:
+    """Per-vertex velocity (V, 3) that moves the mesh's outline onto a target's outline.
+
+    Each vertex's projection moves along the outward normal of the mesh's own
+    rendered silhouette (the unit gradient of minus its :func:`signed_distance`,
+    lightly smoothed, σ = 1 pixel, read bilinearly at the projection) by the
+    target's signed distance ``sdf`` (:func:`signed_distance`, pixels, bilinear
+    between pixel centres) there, clipped to ``±reach`` pixels: outwards where
+    it projects inside the target, inwards outside it. That image motion is
+    lifted with the pseudo-inverse of the projection's Jacobian (the
+    minimal-norm world motion, perpendicular to the ray). On the rendered
+    outline this is an active contour towards the target's outline, the
+    silhouette force of deformable visual-hull models; elsewhere it means
+    nothing, and the ``"rim"`` rule of :func:`combine_velocities` keeps it
+    only on each view's outline (and only its component along the vertex
+    normal). The direction comes from the image, not from the normals, so a
+    surface turned inside out in places is pulled the right way.
+    Vertices projecting outside the image get 0. ``rendered``: the mesh's
+    mask under ``camera`` (:func:`otsil.raster.rasterize_mask`; rendered when
+    None).
+    """
+    from scipy.ndimage import gaussian_filter, map_coordinates
+
+    from otsil.raster import rasterize_mask
+
+    out = np.zeros_like(mesh.vertices)
+    rendered = rasterize_mask(mesh, camera) if rendered is None else rendered
+    if not rendered.any():
+        return out
+    depth = gaussian_filter(np.clip(signed_distance(rendered), -reach, reach), 1.0)
+    gy, gx = np.gradient(depth)
+    uv, _ = camera.project(mesh.vertices)
+    h, w = sdf.shape
+    # pixel centres sit at half-integers: array index = position − 0.5
+    rows, cols = uv[:, 1] - 0.5, uv[:, 0] - 0.5
+    inside = np.isfinite(uv).all(axis=1) & (rows >= 0) & (rows <= h - 1)
+    inside &= (cols >= 0) & (cols <= w - 1)
+    at = [rows[inside], cols[inside]]
+    s = map_coordinates(np.clip(sdf, -reach, reach), at, order=1)
+    # outward: down the rendered silhouette's depth
+    e = -np.column_stack([map_coordinates(g, at, order=1) for g in (gx, gy)])
+    norm = np.linalg.norm(e, axis=1, keepdims=True)
+    e = np.divide(e, norm, out=np.zeros_like(e), where=norm > 0)
+    out[inside] = camera.backproject(mesh.vertices[inside], s[:, None] * e)
+    return out

@@ -6,13 +6,21 @@ import numpy as np
 import pytest
 
 from otsil import shapes
-from otsil.carving import CarvingSchedule, Phase, carve_views, refine_for_views
-from otsil.mesh import normalize
+from otsil.camera import Camera
+from otsil.carving import (
+    CarvingSchedule,
+    ContourTransport,
+    Phase,
+    carve_views,
+    refine_for_views,
+)
+from otsil.mesh import Mesh, normalize
 from otsil.metrics import iou
 from otsil.morph import morph
-from otsil.multiview import ring_cameras
+from otsil.multiview import contour_force, ring_cameras, signed_distance
 from otsil.quality import signed_volume
 from otsil.raster import rasterize
+from otsil.strategies import Centroids
 
 
 def _puppet_views(k: int, resolution: int):
@@ -88,3 +96,54 @@ def test_bad_schedules_are_refused():
     with pytest.raises(ValueError, match="patience"):
         CarvingSchedule(patience=0)
     assert Phase("x", "centroids").share == 1.0
+    with pytest.raises(ValueError, match="remesh_every"):
+        CarvingSchedule(phases=(Phase("x", "centroids", remesh_every=0),))
+    with pytest.raises(ValueError, match="reach"):
+        ContourTransport(reach=-1.0)
+    with pytest.raises(ValueError, match="weights"):
+        ContourTransport(weights="volume")
+
+
+def test_signed_distance_against_brute_force():
+    rng = np.random.default_rng(3)
+    mask = rng.random((9, 11)) < 0.4
+    sdf = signed_distance(mask)
+    ii, jj = np.indices(mask.shape)
+    for i, j in np.ndindex(mask.shape):
+        other = mask != mask[i, j]
+        d = np.sqrt((ii[other] - i) ** 2 + (jj[other] - j) ** 2).min() - 0.5
+        assert sdf[i, j] == pytest.approx(d if mask[i, j] else -d)
+    assert np.all(np.isneginf(signed_distance(np.zeros((3, 3), bool))))
+
+
+@pytest.mark.parametrize("radius", [0.42, 0.6])
+@pytest.mark.parametrize("inside_out", [False, True])
+def test_contour_force_moves_the_outline_onto_the_target(radius, inside_out):
+    # a sphere of radius 0.5 under a target disk of another radius: the force along the
+    # normals moves the rim by the pixel gap, so the moved silhouette is the target's
+    cam = Camera.default(128)
+    sphere = shapes.sphere(4)
+    # the direction comes from the image, so reversed faces (inverted normals) change nothing
+    start = Mesh(sphere.vertices * 0.5, sphere.faces[:, ::-1] if inside_out else sphere.faces)
+    target = rasterize(Mesh(start.vertices * radius / 0.5, start.faces), cam).mask
+    before = iou(rasterize(start, cam).mask, target)
+    moved = start.with_vertices(
+        start.vertices + contour_force(start, cam, signed_distance(target), reach=100.0)
+    )
+    after = iou(rasterize(moved, cam).mask, target)
+    assert before < 0.8 and after > 0.97, (before, after)
+
+
+def test_contour_transport_is_faded_centroids_plus_the_force():
+    cam = Camera.default(64)
+    mesh = normalize(shapes.sphere(2))
+    target = rasterize(Mesh(mesh.vertices * 0.7, mesh.faces), cam).mask
+    force = contour_force(mesh, cam, signed_distance(target), 8.0)
+    transport = Centroids(weights="area").velocity(mesh, cam, target).velocity
+    mismatch = 1 - iou(rasterize(mesh, cam).mask, target)
+    for fade, gain in ((0.0, 1.0), (0.2, 2.0), (2.0, 0.5)):
+        v = ContourTransport(gain=gain, fade=fade).velocity(mesh, cam, target).velocity
+        weight = 1.0 if fade == 0 else min(1.0, mismatch / fade)
+        np.testing.assert_allclose(v, weight * transport + gain * force, atol=1e-9)
+    with pytest.raises(ValueError, match="mask"):
+        ContourTransport().velocity(mesh, cam, (np.zeros((1, 2)), np.ones(1)))
