@@ -2,13 +2,17 @@
 
 For each model a sphere (``otsil morph sphere``'s source, normalised) is
 morphed into 8 calibrated ring views at 256² (elevation 10°) for at most 150
-iterations by :func:`otsil.morph` with every default (since issue 17 the
-find-refine-carve schedule of :mod:`otsil.carving`) and, in the same process,
-by the old default (centroids, Large Steps λ 19 and lr 0.3 throughout, which
+iterations by :func:`otsil.morph` with every default (the phases of
+:mod:`otsil.carving`: find the shape, pull the outlines onto the targets with
+remeshing, carve) and, in the same process unless ``--no-old``, by the old
+default (centroids, Large Steps λ 19 and lr 0.3 throughout, which
 ``strategy_options={"weights": "uniform"}`` keeps). Both are scored on 6
 held-out views (25° elevation, azimuths 15°, 75°, …, none a training view) by
 the mean IoU against the true model's silhouettes; the anchor is the visual
-hull of the same 8 masks (``otsil.visual_hull``, 192³ voxels). CPU seconds are
+hull of the same 8 masks (``otsil.visual_hull``, 192³ voxels). Each morph's
+mesh gets the structural measures of :mod:`otsil.quality` (self-intersecting
+face pairs, faces below a tenth of the median area, the 10th percentile of the
+minimum angle) and its signed volume over the truth's. CPU seconds are
 ``time.process_time`` of this process (all threads); the machine is shared,
 so compare the two rows of a model, not the seconds across runs.
 
@@ -97,7 +101,7 @@ def bench(model: str, iters: int, old: bool = True):
     rows.append({"method": "visual hull", "held_out_iou": held_out_iou(hull, truth, test),
                  "cpu_s": time.process_time() - c})  # fmt: skip
     print(model, rows[-1], flush=True)
-    row, meshes["default"] = _run("default (find, refine, carve)", truth, views, test,
+    row, meshes["default"] = _run("default (find, contour, carve)", truth, views, test,
                                   iterations=iters)  # fmt: skip
     rows.append(row)
     print(model, row, flush=True)
@@ -144,7 +148,8 @@ def figure(meshes_by_model, path):
 
     cam = ring_cameras(HELD_OUT["k"], elevation=HELD_OUT["elevation"], start=HELD_OUT["start"],
                        resolution=256)[1]  # fmt: skip
-    names = ["truth", "visual hull", "default", "old default"]
+    names = [n for n in ("truth", "visual hull", "default", "old default")
+             if any(n in m for m in meshes_by_model.values())]  # fmt: skip
     fig = Figure(figsize=(2.4 * len(names), 2.5 * len(meshes_by_model)))
     axes = fig.subplots(len(meshes_by_model), len(names), squeeze=False)
     for row, (model, meshes) in enumerate(meshes_by_model.items()):
@@ -186,7 +191,9 @@ def main(argv=None) -> int:
             "## Several views with the defaults (`bench_multiview`, issue 17)\n\n"
             f"A sphere into {TRAIN['k']} ring views at {RESOLUTION}² (elevation "
             f"{TRAIN['elevation']:.0f}°), at most {args.iters} iterations, every default of "
-            "`otsil.morph`, against the old default (centroids throughout) and the visual "
+            "`otsil.morph`, "
+            + ("" if args.no_old else "against the old default (centroids throughout) and ")
+            + "the visual "
             f"hull of the same masks; held-out IoU: mean over {HELD_OUT['k']} views at "
             f"{HELD_OUT['elevation']:.0f}° elevation, azimuths {HELD_OUT['start']:.0f}° + "
             f"k·{360 // HELD_OUT['k']}°. ✓: held-out IoU ≥ 0.93 and ≥ the hull's − 0.02 "

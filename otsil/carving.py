@@ -2,21 +2,26 @@
 
 A sphere morphed by several calibrated views first needs large, smooth steps
 to find the overall shape (Large Steps, λ = 19, on the coarse start mesh);
-then enough vertices that each view's outline can bend into its details; then
-a boundary-local velocity that carves the notches the global transport leaves
-webbed between the views (otsil's W2 pixel strategy with a small λ and a weak
-groove fill of the ``"rim"`` rule, :func:`otsil.multiview.combine_velocities`).
-:func:`carve_views` runs those three phases as successive :func:`otsil.morph`
-runs in one iteration budget. Nothing is chosen per model: a phase ends when
-its mean IoU over the views has stopped rising (the :class:`otsil.StopRule`
-plateau, ``patience`` and ``min_delta``) or its share of the budget is spent,
-and the refined mesh's edges are set in image space (about ``edge_pixels``
-pixels in the view that sees them largest, :func:`otsil.remesh.image_edge_length`),
-so the vertex count follows the views' resolution and the object's size in
-them. :func:`otsil.morph` uses it when it is given several views and its
-strategy, integrator and refinement are left at their defaults. The phases'
-settings come from the shape-from-silhouettes experiment's schedule; what
-was measured with them: ``docs/results.md`` (several views with the defaults).
+then enough vertices that each view's outline can bend into its details, and
+a velocity that pulls each view's outline onto its target's outline where the
+transport leaves it short (thin parts, whose few pixels weigh little against
+the body's) or webbed (notches between parts). :class:`ContourTransport` is
+that velocity: faded centroids transport plus the contour force of
+:func:`otsil.multiview.contour_force`, an active contour per view whose
+direction is read off the mesh's own rendered silhouette; the ``"rim"`` rule
+(:func:`otsil.multiview.combine_velocities`) keeps each view's part only on
+that view's outline. :func:`carve_views` runs the phases as successive
+:func:`otsil.morph` runs in one iteration budget, remeshing every few
+iterations after the first (faces stretched into a growing part are split
+again). Nothing is chosen per model: a phase ends when its mean IoU over the
+views has stopped rising (the :class:`otsil.StopRule` plateau, ``patience``
+and ``min_delta``) or its share of the budget is spent, and the refined
+mesh's edges are set in image space (about ``edge_pixels`` pixels in the view
+that sees them largest, :func:`otsil.remesh.image_edge_length`), so the
+vertex count follows the views' resolution and the object's size in them.
+:func:`otsil.morph` uses it when it is given several views and its strategy,
+integrator and refinement are left at their defaults. What was measured:
+``docs/results.md`` (several views with the defaults).
 """
 
 from __future__ import annotations
@@ -48,7 +53,7 @@ class Phase:
     ----------
     name : str
     strategy : str
-        A key of :data:`otsil.STRATEGIES`.
+        A key of :data:`otsil.STRATEGIES`, or ``"contour"`` (:class:`ContourTransport`).
     strategy_options : dict
     lr, lambda_ : float
         Large Steps' step size and smoothing weight (:class:`otsil.LargeSteps`).
@@ -75,12 +80,15 @@ class Phase:
     share: float = 1.0
 
 
-#: Find the shape on the start mesh; refine and add the detail; refine again and carve.
+#: Find the shape on the start mesh; refine and pull the outlines onto the targets'
+#: (remeshing every 10 iterations); then the same at a smaller step, the transport
+#: always at full weight and the force doubled.
 DEFAULT_PHASES = (
     Phase("shape", "centroids", {"weights": "area"}, lr=0.3, share=0.3),
-    Phase("detail", "centroids", {"weights": "area"}, lr=0.1, lambda_=5.5, refine=True, share=0.3),
-    Phase("carve", "pixels", {"resolution": None}, lr=0.03, lambda_=5.5, fill=0.5, refine=True),
-)
+    Phase("detail", "contour", {}, lr=0.1, lambda_=5.5, refine=True, remesh_every=10, share=0.4),
+    Phase("carve", "contour", {"fade": 0.0, "gain": 2.0}, lr=0.03, lambda_=5.5, fill=0.5,
+          refine=True, remesh_every=10),
+)  # fmt: skip
 
 
 @dataclass(frozen=True)

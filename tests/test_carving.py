@@ -1,4 +1,4 @@
-"""The multi-view default: find the shape, refine, carve (otsil.carving)."""
+"""The multi-view default: find the shape, pull the outlines (contour force), carve."""
 
 from __future__ import annotations
 
