@@ -2,13 +2,17 @@
 
 For each model a sphere (``otsil morph sphere``'s source, normalised) is
 morphed into 8 calibrated ring views at 256² (elevation 10°) for at most 150
-iterations by :func:`otsil.morph` with every default (since issue 17 the
-find-refine-carve schedule of :mod:`otsil.carving`) and, in the same process,
-by the old default (centroids, Large Steps λ 19 and lr 0.3 throughout, which
+iterations by :func:`otsil.morph` with every default (the phases of
+:mod:`otsil.carving`: find the shape, pull the outlines onto the targets with
+remeshing, carve) and, in the same process unless ``--no-old``, by the old
+default (centroids, Large Steps λ 19 and lr 0.3 throughout, which
 ``strategy_options={"weights": "uniform"}`` keeps). Both are scored on 6
 held-out views (25° elevation, azimuths 15°, 75°, …, none a training view) by
 the mean IoU against the true model's silhouettes; the anchor is the visual
-hull of the same 8 masks (``otsil.visual_hull``, 192³ voxels). CPU seconds are
+hull of the same 8 masks (``otsil.visual_hull``, 192³ voxels). Each morph's
+mesh gets the structural measures of :mod:`otsil.quality` (self-intersecting
+face pairs, faces below a tenth of the median area, the 10th percentile of the
+minimum angle) and its signed volume over the truth's. CPU seconds are
 ``time.process_time`` of this process (all threads); the machine is shared,
 so compare the two rows of a model, not the seconds across runs.
 
@@ -58,12 +62,29 @@ def held_out_iou(mesh, truth, cameras) -> float:
     return float(np.mean([iou(rasterize(mesh, c).mask, rasterize(truth, c).mask) for c in cameras]))
 
 
+def _structure(mesh, truth) -> dict:
+    """The ``otsil.quality`` measures of one mesh (it shares no faces with the sphere).
+
+    ``volume`` is the signed volume over the truth's: a surface turned inside
+    out in places encloses less, or negative, volume.
+    """
+    from otsil.quality import count_self_intersections, min_angles, signed_volume, small_face_share
+
+    return {
+        "self_intersections": count_self_intersections(mesh),
+        "small_faces": small_face_share(mesh),
+        "min_angle_p10": float(np.percentile(min_angles(mesh), 10)),
+        "volume": signed_volume(mesh.vertices, mesh.faces)
+        / signed_volume(truth.vertices, truth.faces),
+    }
+
+
 def _run(label, truth, views, test, **kw):
     t, c = time.perf_counter(), time.process_time()
     r = morph("sphere", views, save=None, **kw)
     wall, cpu = time.perf_counter() - t, time.process_time() - c
     n = r.history[-1].iteration
-    return {
+    return {**_structure(r.mesh, truth),
         "method": label, "held_out_iou": held_out_iou(r.mesh, truth, test),
         "train_iou": float(r.iou[-1]), "iterations": n, "vertices": r.mesh.n_vertices,
         "cpu_s_per_it": cpu / max(n, 1), "wall_s_per_it": wall / max(n, 1),
@@ -80,7 +101,7 @@ def bench(model: str, iters: int, old: bool = True):
     rows.append({"method": "visual hull", "held_out_iou": held_out_iou(hull, truth, test),
                  "cpu_s": time.process_time() - c})  # fmt: skip
     print(model, rows[-1], flush=True)
-    row, meshes["default"] = _run("default (find, refine, carve)", truth, views, test,
+    row, meshes["default"] = _run("default (find, contour, carve)", truth, views, test,
                                   iterations=iters)  # fmt: skip
     rows.append(row)
     print(model, row, flush=True)
@@ -96,22 +117,25 @@ def bench(model: str, iters: int, old: bool = True):
 def table(results, iters) -> str:
     lines = [
         "| model | method | held-out IoU | hull − 0.02 met | train IoU | iterations | vertices "
-        "| CPU s / it | wall s / it | remeshed at | stopped |",
-        "|---|---|---:|:-:|---:|---:|---:|---:|---:|---|---|",
+        "| CPU s / it | wall s / it | self-int. pairs | faces < 10% median | min angle p10 "
+        "| volume / truth's | remeshes | stopped |",
+        "|---|---|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for model, rows in results.items():
         hull = rows[0]["held_out_iou"]
         for r in rows:
             if r["method"] == "visual hull":
                 lines.append(f"| {model} | visual hull (192³) | {hull:.3f} | | | | | "
-                             f"({r['cpu_s']:.1f} CPU s) | | | |")  # fmt: skip
+                             f"({r['cpu_s']:.1f} CPU s) | | | | | | | |")  # fmt: skip
                 continue
             ok = "✓" if r["held_out_iou"] >= max(0.93, hull - 0.02) else "✗"
             lines.append(
                 f"| {model} | {r['method']} | **{r['held_out_iou']:.3f}** | {ok} | "
                 f"{r['train_iou']:.3f} | {r['iterations']} | {r['vertices']} | "
                 f"{r['cpu_s_per_it']:.2f} | {r['wall_s_per_it']:.2f} | "
-                f"{r['remeshed_at']} | {r['stopped']} |"
+                f"{r['self_intersections']} | {100 * r['small_faces']:.1f}% | "
+                f"{r['min_angle_p10']:.1f}° | {r['volume']:.3f} | {len(r['remeshed_at'])} | "
+                f"{r['stopped']} |"
             )
     return "\n".join(lines)
 
@@ -124,7 +148,8 @@ def figure(meshes_by_model, path):
 
     cam = ring_cameras(HELD_OUT["k"], elevation=HELD_OUT["elevation"], start=HELD_OUT["start"],
                        resolution=256)[1]  # fmt: skip
-    names = ["truth", "visual hull", "default", "old default"]
+    names = [n for n in ("truth", "visual hull", "default", "old default")
+             if any(n in m for m in meshes_by_model.values())]  # fmt: skip
     fig = Figure(figsize=(2.4 * len(names), 2.5 * len(meshes_by_model)))
     axes = fig.subplots(len(meshes_by_model), len(names), squeeze=False)
     for row, (model, meshes) in enumerate(meshes_by_model.items()):
@@ -166,7 +191,9 @@ def main(argv=None) -> int:
             "## Several views with the defaults (`bench_multiview`, issue 17)\n\n"
             f"A sphere into {TRAIN['k']} ring views at {RESOLUTION}² (elevation "
             f"{TRAIN['elevation']:.0f}°), at most {args.iters} iterations, every default of "
-            "`otsil.morph`, against the old default (centroids throughout) and the visual "
+            "`otsil.morph`, "
+            + ("" if args.no_old else "against the old default (centroids throughout) and ")
+            + "the visual "
             f"hull of the same masks; held-out IoU: mean over {HELD_OUT['k']} views at "
             f"{HELD_OUT['elevation']:.0f}° elevation, azimuths {HELD_OUT['start']:.0f}° + "
             f"k·{360 // HELD_OUT['k']}°. ✓: held-out IoU ≥ 0.93 and ≥ the hull's − 0.02 "
