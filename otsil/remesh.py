@@ -48,10 +48,10 @@ import scipy.sparse as sp
 from numba import njit
 
 from otsil.camera import Camera
-from otsil.mesh import Mesh, face_normals
+from otsil.mesh import Mesh, face_areas, face_normals
 from otsil.quality import corner_angles
 
-__all__ = ["RemeshOptions", "remesh", "image_edge_length", "transfer"]
+__all__ = ["RemeshOptions", "remesh", "image_edge_length", "face_budget", "transfer"]
 
 
 @dataclass(frozen=True)
@@ -751,6 +751,43 @@ def image_edge_length(mesh: Mesh, camera: Camera, pixels: float) -> np.ndarray:
             "a perspective length is defined only in front of it"
         )
     return pixels * depth / camera.focal
+
+
+def face_budget(mesh: Mesh, target_length, max_faces: int) -> np.ndarray:
+    """``target_length`` scaled up uniformly so a remesh makes about ``max_faces`` faces at most.
+
+    An isotropic remesh to edge length ℓ tiles a face of area A with about
+    A / (√3/4 · ℓ²) equilateral triangles; when the sum over the faces of
+    ``mesh`` (ℓ the mean of the face's corner targets) exceeds ``max_faces``,
+    every target is multiplied by √(estimate / max_faces), which brings the
+    estimate down to ``max_faces``. Otherwise the targets are returned as they are.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    target_length : float or array_like, shape (V,)
+        Per-vertex target lengths, as :func:`remesh` takes them.
+    max_faces : int
+        Positive.
+
+    Returns
+    -------
+    ndarray, shape (V,)
+
+    Examples
+    --------
+    >>> from otsil import shapes
+    >>> m = shapes.sphere(3)
+    >>> t = face_budget(m, 0.01, 2000)
+    >>> bool(t[0] > 0.01)
+    True
+    """
+    if isinstance(max_faces, bool) or int(max_faces) != max_faces or max_faces < 1:
+        raise ValueError(f"max_faces must be a positive integer, got {max_faces!r}")
+    t = _targets(target_length, mesh.n_vertices)
+    area = face_areas(mesh.vertices, mesh.faces)
+    estimate = float(np.sum(area / (np.sqrt(3) / 4 * t[mesh.faces].mean(axis=1) ** 2)))
+    return t * np.sqrt(estimate / max_faces) if estimate > max_faces else t
 
 
 # --------------------------------------------------------------------------- transfer

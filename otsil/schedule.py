@@ -43,6 +43,12 @@ class Remesher:
         first step: the start mesh is the user's).
     until : int or None
         No remeshing after this iteration (None: no limit).
+    max_faces : int or None
+        A face budget (:func:`otsil.remesh.face_budget`): when the image-space
+        edge length would make more faces, every edge is lengthened alike. A
+        run that does not converge grows its surface (two layers spanning a
+        notch stretch), and with a fixed image-space length its faces, and so
+        its cost per iteration, would grow with it. None: no budget.
 
     Examples
     --------
@@ -58,11 +64,13 @@ class Remesher:
     reference: int = 256
     every: int = 10
     until: int | None = None
+    max_faces: int | None = 25_000
 
     def __post_init__(self):
         if not (np.isfinite(self.pixels) and self.pixels > 0):
             raise ValueError(f"pixels must be a positive number, got {self.pixels!r}")
-        for name in ("reference", "every"):
+        names = ("reference", "every") if self.max_faces is None else ("reference", "every", "max_faces")
+        for name in names:
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
@@ -76,6 +84,9 @@ class Remesher:
         it = record.iteration
         if it == 0 or it % self.every or (self.until is not None and it > self.until):
             return None
-        from otsil.remesh import image_edge_length, remesh
+        from otsil.remesh import face_budget, image_edge_length, remesh
 
-        return remesh(mesh, image_edge_length(mesh, self.camera, self.edge_pixels()))
+        length = image_edge_length(mesh, self.camera, self.edge_pixels())
+        if self.max_faces is not None:
+            length = face_budget(mesh, length, self.max_faces)
+        return remesh(mesh, length)

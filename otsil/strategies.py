@@ -841,9 +841,9 @@ class Hybrid(Strategy):
     name: ClassVar[str] = "hybrid"
     summary: ClassVar[str] = "centroids plus a boundary velocity that carves notches (default)"
     p: ClassVar[int] = 2
-    gain: float = 1.0
+    gain: float = 3.0
     resolution: int = 512
-    reach: float = 8.0
+    reach: float = 16.0
     grow: float = 4.0
     fade: float = 0.2
     weights: str = "uniform"

@@ -17,7 +17,7 @@ from otsil.camera import Camera
 from otsil.mesh import Mesh, face_areas, face_normals
 from otsil.quality import corner_angles, min_angles, small_face_share
 from otsil.raster import rasterize_mask
-from otsil.remesh import RemeshOptions, image_edge_length, remesh, transfer
+from otsil.remesh import RemeshOptions, face_budget, image_edge_length, remesh, transfer
 
 # --------------------------------------------------------------------------- independent checks
 
@@ -425,3 +425,26 @@ def test_small_face_share_counts_faces_below_a_tenth_of_the_median():
     assert small_face_share(m, threshold=0.05) == pytest.approx(1 / 7)
     with pytest.raises(ValueError, match="threshold"):
         small_face_share(m, threshold=1.5)
+
+
+@pytest.mark.parametrize("budget", [400, 1500, 6000])
+def test_face_budget_caps_the_faces_a_remesh_makes(budget):
+    # a 0.02 edge on the unit sphere makes about 70k faces: the budget must bring it down
+    m = shapes.sphere(3)
+    t = face_budget(m, 0.02, budget)
+    assert np.ptp(t / 0.02) < 1e-12  # every edge lengthened alike
+    n = remesh(m, t).n_faces
+    assert 0.8 * budget <= n <= 1.1 * budget
+
+
+def test_face_budget_leaves_a_coarse_target_alone():
+    m = shapes.sphere(3)
+    t = np.linspace(0.2, 0.3, m.n_vertices)
+    np.testing.assert_array_equal(face_budget(m, t, 10_000), t)
+    assert remesh(m, t).n_faces < 10_000
+
+
+@pytest.mark.parametrize("bad", [0, -5, 2.5, True])
+def test_face_budget_rejects_a_bad_budget(bad):
+    with pytest.raises(ValueError, match="max_faces"):
+        face_budget(shapes.sphere(1), 0.1, bad)

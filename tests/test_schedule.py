@@ -57,7 +57,18 @@ def test_remesher_runs_when_due_and_keeps_a_closed_mesh():
     assert Remesher(cam, until=10)(_rec(20), mesh) is None
 
 
-@pytest.mark.parametrize("bad", [dict(pixels=0.0), dict(every=0), dict(reference=1.5)])
+def test_remesher_keeps_to_its_face_budget():
+    cam = Camera.default(128)
+    mesh = normalize(shapes.sphere(2))
+    free = Remesher(cam, pixels=1.0, reference=128, every=5, max_faces=None)(_rec(5), mesh)
+    capped = Remesher(cam, pixels=1.0, reference=128, every=5, max_faces=2000)(_rec(5), mesh)
+    assert free.n_faces > 4000  # 1 px edges on a sphere about 60 px across
+    assert 1600 <= capped.n_faces <= 2200 and is_closed(capped.faces)
+
+
+@pytest.mark.parametrize(
+    "bad", [dict(pixels=0.0), dict(every=0), dict(reference=1.5), dict(max_faces=0)]
+)
 def test_remesher_refuses_bad_parameters(bad):
     with pytest.raises(ValueError):
         Remesher(Camera.default(64), **bad)
