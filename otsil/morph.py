@@ -463,6 +463,7 @@ def morph(
         make_strategy(strategy, **(strategy_options or {})), solver,
         dict(transport_options or {}), combine, _combine_options(combine_options),
     )  # fmt: skip
+    integrator_options = _integrator_options(estimate.strategy, integrator, integrator_options)
     integ = IntegratorSpec.coerce(integrator, integrator_options).bind(mesh.vertices, mesh.faces)
     keep, dump_dir = _save_rule(save), _dump_folder(dump)
     topology = mask_topology(mesh.faces)  # rebuilt only when the faces change
@@ -622,6 +623,27 @@ def _refiner(refine, strategy, camera: Camera):
     if refine is not None and not callable(refine):
         raise TypeError(f"refine must be 'auto', a callable or None, got {type(refine).__name__}")
     return refine
+
+
+#: Large Steps' λ when the hybrid strategy runs with ``integrator="largesteps"`` and no
+#: integrator options: the boundary velocity moves a narrow band (a notch's mouth), which
+#: the default λ smooths away faster than it carves (measured in docs/results.md, hard targets).
+HYBRID_LAMBDA = 4.0
+
+
+def _integrator_options(strategy, integrator, options):
+    """``options``, with λ = :data:`HYBRID_LAMBDA` for the hybrid strategy's named Large Steps.
+
+    Only when the options give neither ``lambda_`` nor ``alpha`` (an ``lr`` alone
+    keeps the hybrid's λ).
+    """
+    from otsil.strategies import Hybrid
+
+    named = isinstance(integrator, str) and integrator == "largesteps"
+    chosen = options is not None and ("lambda_" in options or "alpha" in options)
+    if named and isinstance(strategy, Hybrid) and not chosen:
+        return {"lambda_": HYBRID_LAMBDA, **(options or {})}
+    return options
 
 
 def _transfer(old: Mesh, new: Mesh):

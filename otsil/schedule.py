@@ -69,7 +69,7 @@ class Remesher:
     def __post_init__(self):
         if not (np.isfinite(self.pixels) and self.pixels > 0):
             raise ValueError(f"pixels must be a positive number, got {self.pixels!r}")
-        names = ("reference", "every") if self.max_faces is None else ("reference", "every", "max_faces")
+        names = ("reference", "every") + (() if self.max_faces is None else ("max_faces",))
         for name in names:
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:

@@ -50,6 +50,7 @@ __all__ = [
     "Vertices",
     "Centroids",
     "Hybrid",
+    "yield_to",
     "Pixels",
     "PixelsW1",
     "PixelsW2",
@@ -812,7 +813,7 @@ def _group_rows(*columns: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Hybrid(Strategy):
-    """Transport by centroids plus the boundary velocity (:func:`boundary_velocity`).
+    """Transport by centroids plus the boundary velocity (:func:`otsil.boundary.boundary_velocity`).
 
     The transport places the mass (global motion, thin parts grown by the
     flow into uncovered target); the boundary term retracts the outline of
@@ -836,6 +837,12 @@ class Hybrid(Strategy):
         off the outline.
     weights, source_cell, relative_blur
         Of the :class:`Centroids` transport.
+    yield_ : bool
+        The transport yields to the boundary term (:func:`yield_to`): at a
+        vertex where the two disagree, the transport's component against the
+        boundary velocity is dropped. Without it, the transport pulling a
+        sheet towards under-covered parts (the teeth of a comb) cancels the
+        retraction of the notch between them.
     """
 
     name: ClassVar[str] = "hybrid"
@@ -849,6 +856,7 @@ class Hybrid(Strategy):
     weights: str = "uniform"
     source_cell: float = 2.0
     relative_blur: float = 0.05
+    yield_: bool = True
 
     def __post_init__(self):
         for name in ("gain", "reach", "grow", "fade"):
@@ -887,10 +895,13 @@ class Hybrid(Strategy):
         )
         mismatch = (n_excess + n_deficit) / max(n_union, 1)
         weight = 1.0 if self.fade == 0 else min(1.0, mismatch / self.fade)
+        transport = weight * est.velocity
+        if self.yield_:
+            transport = yield_to(transport, v)
         seconds = dict(est.seconds)
         seconds["lift"] = seconds.get("lift", 0.0) + time.perf_counter() - t0
         return VelocityEstimate(
-            velocity=weight * est.velocity + self.gain * v,
+            velocity=transport + self.gain * v,
             cost=est.cost,
             n_samples=est.n_samples,
             n_targets=est.n_targets,
@@ -899,6 +910,31 @@ class Hybrid(Strategy):
             samples=est.samples,
             warm_start=est.warm_start,
         )
+
+
+def yield_to(velocity: np.ndarray, priority: np.ndarray) -> np.ndarray:
+    """``velocity`` without its component against ``priority``, vertex by vertex.
+
+    Where ``priority · velocity < 0`` the component of ``velocity`` along
+    ``priority`` is removed (``v − (v·p̂) p̂``); elsewhere, and where
+    ``priority`` is zero, ``velocity`` is unchanged. The motion along
+    ``priority`` then never runs backwards, and ``velocity`` keeps its motion
+    across it.
+
+    Examples
+    --------
+    >>> yield_to(np.array([[-1.0, 2.0, 0.0]]), np.array([[3.0, 0.0, 0.0]])).tolist()
+    [[0.0, 2.0, 0.0]]
+    """
+    v, p = np.asarray(velocity, dtype=float), np.asarray(priority, dtype=float)
+    if v.shape != p.shape:
+        raise ValueError(f"velocity and priority differ in shape: {v.shape} vs {p.shape}")
+    pp = np.einsum("ij,ij->i", p, p)
+    vp = np.einsum("ij,ij->i", v, p)
+    against = (vp < 0) & (pp > 0)
+    out = v.copy()
+    out[against] -= (vp[against] / pp[against])[:, None] * p[against]
+    return out
 
 
 def make_strategy(strategy, **params) -> VelocityEstimator:

@@ -85,3 +85,38 @@ def test_an_explicit_strategy_keeps_the_faces():
 
     r = morph("sphere", "star", strategy="centroids", resolution=64, iterations=12, save=None)
     assert list(r.faces) == [0]
+
+
+def test_the_hybrid_default_runs_large_steps_at_its_own_lambda():
+    from otsil.morph import HYBRID_LAMBDA, _integrator_options
+    from otsil.strategies import Centroids
+
+    assert _integrator_options(Hybrid(), "largesteps", None) == {"lambda_": HYBRID_LAMBDA}
+    assert _integrator_options(Hybrid(), "largesteps", {"lr": 0.1}) == {
+        "lambda_": HYBRID_LAMBDA,
+        "lr": 0.1,
+    }
+    assert _integrator_options(Hybrid(), "largesteps", {"lambda_": 19.0}) == {"lambda_": 19.0}
+    assert _integrator_options(Hybrid(), "largesteps", {"alpha": 0.5}) == {"alpha": 0.5}
+    assert _integrator_options(Centroids(), "largesteps", None) is None
+    assert _integrator_options(Hybrid(), "adam", None) is None
+
+
+def test_yield_to_removes_only_the_opposing_component():
+    from otsil.strategies import yield_to
+
+    rng = np.random.default_rng(3)
+    v, p = rng.normal(size=(200, 3)), rng.normal(size=(200, 3))
+    p[:20] = 0.0
+    out = yield_to(v, p)
+    dot = np.einsum("ij,ij->i", out, p)
+    assert np.all(dot >= -1e-12)  # never against the priority
+    same = np.einsum("ij,ij->i", v, p) >= 0
+    np.testing.assert_array_equal(out[same], v[same])  # not against it: untouched
+    np.testing.assert_array_equal(out[:20], v[:20])  # no priority: untouched
+    # the removed part is along p only: what is left across p is v's own
+    cross = np.cross(out[~same], p[~same]), np.cross(v[~same], p[~same])
+    np.testing.assert_allclose(cross[0], cross[1], atol=1e-12)
+    assert np.abs(dot[~same]).max() < 1e-12  # exactly the along-p part was removed
+    with pytest.raises(ValueError, match="shape"):
+        yield_to(v, p[:5])
