@@ -868,7 +868,7 @@ class Hybrid(Strategy):
     """
 
     name: ClassVar[str] = "hybrid"
-    summary: ClassVar[str] = "centroids plus a boundary velocity that carves notches (default)"
+    summary: ClassVar[str] = "centroids plus a boundary velocity that carves notches"
     p: ClassVar[int] = 2
     gain: float = 3.0
     resolution: int = 512
