@@ -193,10 +193,31 @@ def open_executor(workers: int | None = None, scheduler: str | None = None) -> I
     if workers is not None and workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
     distributed = require_distributed()
+    from dask import config as dask_config
+
     with contextlib.ExitStack() as stack:
         if scheduler is not None:
             client = stack.enter_context(distributed.Client(scheduler))
         else:
+            # the Nanny writes its pre-spawn variables over ours; its default includes
+            # MALLOC_TRIM_THRESHOLD_=65536, which hands every freed block above 64 KiB back
+            # to the kernel: numpy's per-iteration arrays then page-fault back in each time,
+            # and a morph in a worker costs about twice its serial CPU time, half of it system
+            # time. Without it, glibc's own adaptive threshold holds, as in a serial run.
+            # The sampling profiler is off too: nobody reads its samples here.
+            spawn_env = {
+                k: v
+                for k, v in dask_config.get("distributed.nanny.pre-spawn-environ").items()
+                if k != "MALLOC_TRIM_THRESHOLD_"
+            }
+            stack.enter_context(
+                dask_config.set(
+                    {
+                        "distributed.nanny.pre-spawn-environ": spawn_env,
+                        "distributed.worker.profile.enabled": False,
+                    }
+                )
+            )
             with _environ(WORKER_ENVIRON):  # the workers inherit it at spawn
                 cluster = stack.enter_context(
                     distributed.LocalCluster(

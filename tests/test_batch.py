@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
+import os
 import sys
 from functools import partial
 
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from otsil import batch, cli
-from otsil.executor import SerialExecutor, open_executor, run_all
+from otsil.executor import WORKER_ENVIRON, SerialExecutor, open_executor, run_all
 from otsil.experiments import sweeps
 from otsil.experiments._common import run_morph
 
@@ -145,6 +146,26 @@ def test_run_all_on_the_cluster_equals_the_serial_sweep(cluster):
     assert cluster.map(abs, [-1, 2]) == [1, 2]  # the cluster outlives the client that left
     # inputs of many MiB (an experiment's meshes and masks) go without Dask's large-graph warning
     assert cluster.map(len, [np.zeros(800_000)] * 2) == [800_000] * 2
+
+
+def _worker_settings(_):
+    import os
+
+    import dask
+
+    return {k: os.environ.get(k) for k in WORKER_ENVIRON} | {
+        "MALLOC_TRIM_THRESHOLD_": os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+        "profile": dask.config.get("distributed.worker.profile.enabled"),
+    }
+
+
+def test_workers_run_with_one_thread_and_the_allocator_of_a_serial_run(cluster):
+    # Dask's Nanny sets MALLOC_TRIM_THRESHOLD_=65536 by default, which makes a morph in a
+    # worker page-fault its arrays back in every iteration (twice the serial CPU time)
+    for seen in cluster.map(_worker_settings, [0, 1]):
+        assert seen.pop("MALLOC_TRIM_THRESHOLD_") == os.environ.get("MALLOC_TRIM_THRESHOLD_")
+        assert seen.pop("profile") is False
+        assert seen == WORKER_ENVIRON
 
 
 def test_without_dask_batch_says_how_to_install_it(tmp_path, monkeypatch, capsys):
