@@ -50,6 +50,7 @@ def main():
     ap.add_argument("--res", default="128,256,512")
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
+    load0 = os.getloadavg()[0]
     mesh = normalize(data.load(args.mesh))
     camera = Camera.default(1024)
     rows = []
@@ -76,7 +77,12 @@ def main():
         "for a random per-pixel gradient. Acceptance: cone ≤ 2× centre. The cone touches "
         "every face and backprojects at every vertex (work ∝ F + V); the centre touches only "
         "the fragments under pixel centres, few at a coarse render of a dense mesh (about "
-        "2.2 per pixel), so the ratio grows as the render coarsens.",
+        "2.2 per pixel), so the ratio grows as the render coarsens. The cone's overlaps, "
+        "pooling and backprojection are compiled loops (`otsil/_raster_loops.py`: no sparse "
+        "matrix is built); with the pooling as a sparse matrix and a numpy einsum per "
+        "vertex, the ratio was 2.95 at 128², 1.99 at 256², 1.21 at 512² (this script, "
+        "2026-12-17, before the change). "
+        f"Load average (1 min) {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end.",
         "",
         "| render | pixels | centre CPU s | cone CPU s | cone / centre | coverage centre "
         "| coverage cone |",

@@ -1,9 +1,13 @@
-"""Compiled loop of :func:`otsil.raster.footprint_overlaps`: triangle ∩ pixel-square areas.
+"""Compiled loops of the pixel strategy's cone: footprint overlaps and the cone lift.
 
-Each face's bounding-box pixels are visited once; the area of the triangle
+:func:`footprint_pairs` (behind :func:`otsil.raster.footprint_overlaps`):
+each face's bounding-box pixels are visited once; the area of the triangle
 inside a unit square is integrated in closed form along its three edges
-(Green's theorem), so no polygon is clipped. Loaded on first use, so that
-``import otsil`` and the CLI's ``--help`` do not load numba.
+(Green's theorem), so no polygon is clipped. :func:`cone_weights`,
+:func:`cone_pool` and :func:`cone_spread`: the cone lift of
+``Pixels(footprint="cone")`` (Eq. 10) and its adjoint applied straight from
+the (sample, face, area) triples, with no sparse matrix built. Loaded on
+first use, so that ``import otsil`` and the CLI's ``--help`` do not load numba.
 """
 
 from __future__ import annotations
@@ -14,33 +18,61 @@ from otsil.ot._numba_cache import ensure_cache_dir
 
 ensure_cache_dir(Path(__file__).parent)  # before numba reads its configuration
 
+import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
-__all__ = ["MIN_OVERLAP", "footprint_pairs", "square_overlap"]
+__all__ = [
+    "MIN_OVERLAP",
+    "cone_pool",
+    "cone_spread",
+    "cone_weights",
+    "footprint_pairs",
+    "square_overlap",
+]
 
 #: Overlaps below this many square pixels are rounding noise of an edge along a pixel side.
 MIN_OVERLAP = 1e-10
 
 
 @njit(cache=True, nogil=True)
-def footprint_pairs(x3, y3, c0, c1, r0, r1, live, w, pixel, face, area):
-    """Fill (pixel, face, area) with every overlap above ``MIN_OVERLAP``; return the count.
+def footprint_pairs(uv, faces, live, h, w):
+    """Every (pixel, face, area) overlap above ``MIN_OVERLAP``, as three arrays.
 
-    Face f's candidates are the pixels ``[r0, r1) × [c0, c1)`` of its bounding
-    box that are ``live``. A face inside one pixel overlaps it by its whole
-    area (most faces of a dense mesh at a coarse render); the others go
-    through :func:`square_overlap`.
+    Face f's candidates are the ``live`` pixels (a flat (H·W,) bool array) of
+    its bounding box, clipped to the image: columns j with ``[j, j + 1]``
+    meeting the face's x range, likewise rows. A face inside one pixel
+    overlaps it by its whole area (most faces of a dense mesh at a coarse
+    render); the others go through :func:`square_overlap`. One pass counts
+    the candidates, the second fills them.
     """
+    n_f = faces.shape[0]
+    box = np.empty((n_f, 4), dtype=np.int64)  # c0, c1 (exclusive), r0, r1 (exclusive)
+    bound = 0
+    for f in range(n_f):
+        x0 = min(uv[faces[f, 0], 0], uv[faces[f, 1], 0], uv[faces[f, 2], 0])
+        x1 = max(uv[faces[f, 0], 0], uv[faces[f, 1], 0], uv[faces[f, 2], 0])
+        y0 = min(uv[faces[f, 0], 1], uv[faces[f, 1], 1], uv[faces[f, 2], 1])
+        y1 = max(uv[faces[f, 0], 1], uv[faces[f, 1], 1], uv[faces[f, 2], 1])
+        box[f, 0] = min(max(np.floor(x0), 0.0), w)
+        box[f, 1] = min(max(np.ceil(x1), 0.0), w)
+        box[f, 2] = min(max(np.floor(y0), 0.0), h)
+        box[f, 3] = min(max(np.ceil(y1), 0.0), h)
+        bound += max(box[f, 1] - box[f, 0], 0) * max(box[f, 3] - box[f, 2], 0)
+    pixel = np.empty(bound, dtype=np.int64)
+    face = np.empty(bound, dtype=np.int64)
+    area = np.empty(bound)
     k = 0
-    for f in range(x3.shape[1]):
-        ax, bx, cx = x3[0, f], x3[1, f], x3[2, f]
-        ay, by, cy = y3[0, f], y3[1, f], y3[2, f]
+    for f in range(n_f):
+        ax, ay = uv[faces[f, 0], 0], uv[faces[f, 0], 1]
+        bx, by = uv[faces[f, 1], 0], uv[faces[f, 1], 1]
+        cx, cy = uv[faces[f, 2], 0], uv[faces[f, 2], 1]
         a2 = abs((bx - ax) * (cy - ay) - (by - ay) * (cx - ax))
         if a2 == 0.0:
             continue
-        single = c1[f] - c0[f] == 1 and r1[f] - r0[f] == 1
-        for i in range(r0[f], r1[f]):
-            for j in range(c0[f], c1[f]):
+        c0, c1, r0, r1 = box[f, 0], box[f, 1], box[f, 2], box[f, 3]
+        single = c1 - c0 == 1 and r1 - r0 == 1
+        for i in range(r0, r1):
+            for j in range(c0, c1):
                 p = i * w + j
                 if not live[p]:
                     continue
@@ -48,7 +80,7 @@ def footprint_pairs(x3, y3, c0, c1, r0, r1, live, w, pixel, face, area):
                 if a > MIN_OVERLAP:  # not rounding noise of an edge along the square's side
                     pixel[k], face[k], area[k] = p, f, a
                     k += 1
-    return k
+    return pixel[:k].copy(), face[:k].copy(), area[:k].copy()
 
 
 @njit(cache=True, nogil=True)
@@ -90,3 +122,109 @@ def edge_integral(xa, ya, xb, yb, col, row):
     else:  # u constant along the part: its clamp
         mean = min(max(0.5 * (a + b), 0.0), 1.0)
     return (hi - lo) * mean if dy > 0 else -(hi - lo) * mean
+
+
+@njit(cache=True, nogil=True)
+def cone_weights(face, area, faces, n_vertices, face_mean, all_faces):
+    """Each fragment's weight and each vertex's 1 / (faces it averages over), for Eq. 10.
+
+    Parameters
+    ----------
+    face, area : ndarray, shape (K,)
+        Each (pixel, face) overlap's face and area.
+    faces : ndarray, shape (F, 3)
+        The mesh's faces.
+    n_vertices : int
+    face_mean : bool
+        True: a fragment weighs ``area / (its face's total area)`` (a face
+        takes the mean over its cone); False: ``area`` (a face sums).
+    all_faces : bool
+        True: a vertex divides by its number of faces |T|; False: by its
+        number of faces that received any fragment.
+
+    Returns
+    -------
+    weight : ndarray, shape (K,)
+    inv_count : ndarray, shape (V,)
+        Zero at a vertex with nothing to divide by (it receives nothing).
+    """
+    n_f = faces.shape[0]
+    total = np.zeros(n_f)
+    for k in range(face.size):
+        total[face[k]] += area[k]
+    weight = np.empty(face.size)
+    for k in range(face.size):
+        weight[k] = area[k] / total[face[k]] if face_mean else area[k]
+    count = np.zeros(n_vertices)
+    for f in range(n_f):
+        if all_faces or total[f] > 0.0:
+            for c in range(3):
+                count[faces[f, c]] += 1.0
+    inv_count = np.zeros(n_vertices)
+    for v in range(n_vertices):
+        if count[v] > 0.0:
+            inv_count[v] = 1.0 / count[v]
+    return weight, inv_count
+
+
+@njit(cache=True, nogil=True)
+def cone_pool(sample, face, weight, faces, inv_count, jac, pinv, x):
+    """The cone lift: per-pixel image vectors ``x`` (N, 2) to vertex velocities (V, 3).
+
+    Each fragment adds ``weight · x[sample]`` to its face's three corners;
+    each vertex scales its sum by ``inv_count`` and backprojects it with its
+    own projection Jacobian ``jac`` (V, 2, 3): ``J⁺ = Jᵀ (J Jᵀ)⁻¹`` when
+    ``pinv``, else ``Jᵀ`` (:func:`otsil.camera.backprojection_matrices`).
+    """
+    n_v = inv_count.size
+    acc = np.zeros((n_v, 2))
+    for k in range(sample.size):
+        s, w = sample[k], weight[k]
+        x0, x1 = w * x[s, 0], w * x[s, 1]
+        for c in range(3):
+            v = faces[face[k], c]
+            acc[v, 0] += x0
+            acc[v, 1] += x1
+    out = np.zeros((n_v, 3))
+    for v in range(n_v):
+        if inv_count[v] == 0.0:
+            continue  # no fragment reaches v
+        w0, w1 = _image_weights(jac, v, pinv, inv_count[v] * acc[v, 0], inv_count[v] * acc[v, 1])
+        for i in range(3):
+            out[v, i] = jac[v, 0, i] * w0 + jac[v, 1, i] * w1
+    return out
+
+
+@njit(cache=True, nogil=True)
+def cone_spread(sample, face, weight, faces, inv_count, jac, pinv, y, n_samples):
+    """The adjoint of :func:`cone_pool`: vertex vectors ``y`` (V, 3) to pixels (N, 2)."""
+    n_v = inv_count.size
+    t = np.zeros((n_v, 2))
+    for v in range(n_v):
+        if inv_count[v] == 0.0:
+            continue
+        # (J⁺)ᵀ y = (J Jᵀ)⁻¹ J y: the symmetric 2×2 factor after J
+        u0 = jac[v, 0, 0] * y[v, 0] + jac[v, 0, 1] * y[v, 1] + jac[v, 0, 2] * y[v, 2]
+        u1 = jac[v, 1, 0] * y[v, 0] + jac[v, 1, 1] * y[v, 1] + jac[v, 1, 2] * y[v, 2]
+        w0, w1 = _image_weights(jac, v, pinv, u0, u1)
+        t[v, 0], t[v, 1] = inv_count[v] * w0, inv_count[v] * w1
+    out = np.zeros((n_samples, 2))
+    for k in range(sample.size):
+        s, w = sample[k], weight[k]
+        for c in range(3):
+            v = faces[face[k], c]
+            out[s, 0] += w * t[v, 0]
+            out[s, 1] += w * t[v, 1]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _image_weights(jac, v, pinv, u0, u1):
+    """``(J Jᵀ)⁻¹ u`` at vertex v when ``pinv`` (``J⁺ u = Jᵀ`` of it), else ``u``."""
+    if not pinv:
+        return u0, u1
+    a = jac[v, 0, 0] ** 2 + jac[v, 0, 1] ** 2 + jac[v, 0, 2] ** 2
+    b = jac[v, 0, 0] * jac[v, 1, 0] + jac[v, 0, 1] * jac[v, 1, 1] + jac[v, 0, 2] * jac[v, 1, 2]
+    d = jac[v, 1, 0] ** 2 + jac[v, 1, 1] ** 2 + jac[v, 1, 2] ** 2
+    det = a * d - b * b
+    return (d * u0 - b * u1) / det, (a * u1 - b * u0) / det

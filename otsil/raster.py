@@ -357,22 +357,12 @@ def footprint_overlaps(uv, faces, shape: tuple[int, int], *, pixels=None) -> Foo
         pixels = np.asarray(pixels, dtype=bool)
         if pixels.shape != (h, w):
             raise ValueError(f"pixels must be a bool mask of shape {(h, w)}, got {pixels.shape}")
-    x3 = np.ascontiguousarray(uv[:, 0][faces.T])
-    y3 = np.ascontiguousarray(uv[:, 1][faces.T])
-    # Pixel columns j with (j, j + 1) meeting (xmin, xmax), likewise rows.
-    c0 = np.clip(np.floor(x3.min(axis=0)), 0, w).astype(np.int64)
-    c1 = np.clip(np.ceil(x3.max(axis=0)), 0, w).astype(np.int64)  # exclusive
-    r0 = np.clip(np.floor(y3.min(axis=0)), 0, h).astype(np.int64)
-    r1 = np.clip(np.ceil(y3.max(axis=0)), 0, h).astype(np.int64)
-    bound = int((np.maximum(c1 - c0, 0) * np.maximum(r1 - r0, 0)).sum())
     live = np.ones(h * w, dtype=bool) if pixels is None else pixels.ravel()
-    pixel = np.empty(bound, dtype=np.int64)
-    face = np.empty(bound, dtype=np.int64)
-    area = np.empty(bound)
     from otsil._raster_loops import footprint_pairs  # numba: loaded on first use
 
-    k = footprint_pairs(x3, y3, c0, c1, r0, r1, live, w, pixel, face, area)
-    return Footprints(pixel[:k], face[:k], area[:k], (h, w), len(faces))
+    uv = np.ascontiguousarray(uv, dtype=np.float64)
+    pixel, face, area = footprint_pairs(uv, np.ascontiguousarray(faces, np.int64), live, h, w)
+    return Footprints(pixel, face, area, (h, w), len(faces))
 
 
 @dataclass(frozen=True, eq=False)

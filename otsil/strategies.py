@@ -411,8 +411,9 @@ class _PixelFragments:
     sample: np.ndarray  # (K,) sample of each fragment
     face: np.ndarray  # (K,) face of each fragment
     blocks: np.ndarray  # (K, 3, 2) backprojection at each fragment's point ("centre"),
-    # or (V, 3, 2) at each vertex ("cone", with weight)
+    # or (V, 2, 3) projection Jacobian at each vertex ("cone", with weight)
     weight: np.ndarray | None = None  # (K,) overlap area ("cone"); None: 1 each ("centre")
+    lift: str = DEFAULT_LIFT  # "cone": how the kernels backproject with the Jacobians
 
 
 @dataclass(frozen=True, eq=False)
@@ -659,10 +660,10 @@ class Pixels(Strategy):
             from otsil.raster import footprint_overlaps
 
             fp = footprint_overlaps(uv, mesh.faces, shape, pixels=mask)
-            blocks = backprojection_matrices(camera.jacobian(mesh.vertices), self.lift)
+            jac = camera.jacobian(mesh.vertices)  # backprojected by the lift's kernels
             return _PixelFragments(
                 positions, sample_of_pixel, shape, scale, sample_of_pixel[fp.pixel], fp.face,
-                blocks, fp.area
+                jac, fp.area, self.lift
             )  # fmt: skip
         frag = raster.fragments
         s = sample_of_pixel[frag.pixel]
@@ -686,38 +687,40 @@ class Pixels(Strategy):
         from scipy.sparse.linalg import LinearOperator, aslinearoperator
 
         s, face, blocks = frags.sample, frags.face, frags.blocks
-        cone = frags.weight is not None  # blocks per vertex, weights per fragment
-        a = frags.weight if cone else np.ones(face.size)
+        n_v, n_f, n = mesh.n_vertices, mesh.n_faces, len(frags.positions)
+        if frags.weight is not None:  # the cone: Jacobians per vertex, weights per fragment
+            a = frags.weight
+            if active is not None:
+                keep = active[s]
+                s, face, a = s[keep], face[keep], a[keep]
+            # compiled loops over the fragments, no sparse matrix: the pooled image vectors
+            # go straight into the vertices, each backprojected once, at the vertex (not
+            # per fragment: J(v) J⁺(v) u = u exactly)
+            from otsil._raster_loops import cone_pool, cone_spread, cone_weights
+
+            faces = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+            mean, every = average != "sum", average == "sum"
+            weight, inv_count = cone_weights(face, a, faces, n_v, mean, every)
+            args = (s, face, weight, faces, inv_count, blocks, frags.lift == "pinv")
+            return LinearOperator(
+                (3 * n_v, 2 * n),
+                matvec=lambda x: cone_pool(*args, np.reshape(x, (n, 2)).astype(float)).ravel(),
+                rmatvec=lambda y: cone_spread(
+                    *args, np.reshape(y, (n_v, 3)).astype(float), n
+                ).ravel(),
+                dtype=np.float64,
+            )
+        a = np.ones(face.size)
         if active is not None:
             keep = active[s]
-            s, face, a = s[keep], face[keep], a[keep]
-            blocks = blocks if cone else blocks[keep]
-        n_v, n_f, n = mesh.n_vertices, mesh.n_faces, len(frags.positions)
-        # a face's total weight: its pixel count ("centre") or overlap area ("cone")
+            s, face, a, blocks = s[keep], face[keep], a[keep], blocks[keep]
+        # a face's total weight: its pixel count
         count = np.bincount(face, weights=a, minlength=n_f)
         weight = a if average == "sum" else a / count[face]
         # vertex = mean over its covered faces (or all its faces, "sum")
         covered = count > 0
         corners = mesh.faces[covered]
         n_cov = np.bincount((mesh.faces if average == "sum" else corners).ravel(), minlength=n_v)
-        if cone:
-            # pool the image vectors straight into the vertices (V, N), then backproject
-            # once per vertex, at the vertex (not per fragment: J(v) J⁺(v) u = u exactly)
-            vert = mesh.faces[face].ravel()
-            pool = sp.coo_matrix(  # duplicates add up in products: no conversion needed
-                (np.repeat(weight, 3) / n_cov[vert], (vert, np.repeat(s, 3))), shape=(n_v, n)
-            )
-            # one 3×2 block per vertex: applied blockwise, no sparse matrix to build
-            return LinearOperator(
-                (3 * n_v, 2 * n),
-                matvec=lambda x: np.einsum(
-                    "vij,vj->vi", blocks, pool @ np.reshape(x, (n, 2))
-                ).ravel(),
-                rmatvec=lambda y: (
-                    pool.T @ np.einsum("vij,vi->vj", blocks, np.reshape(y, (n_v, 3)))
-                ).ravel(),
-                dtype=np.float64,
-            )
         to_faces = _sparse_blocks(blocks, face, s, weight, (3 * n_f, 2 * n))
         # column (f, k) of a covered face f holds component k of its three corners,
         # weighted by 1 / (the vertex's count)

@@ -125,10 +125,11 @@ def reference_lift(mesh, camera, strategy, u):
     return camera.backproject(mesh.vertices, vec, strategy.lift)
 
 
-def test_cone_lift_matches_hand_assembly():
+@pytest.mark.parametrize("lift", ["pinv", "transpose"])
+def test_cone_lift_matches_hand_assembly(lift):
     mesh = shapes.sphere(1)
     cam = Camera.default(12)
-    strategy = PixelsW1(footprint="cone", resolution=None)
+    strategy = PixelsW1(footprint="cone", resolution=None, lift=lift)
     samples = strategy.sample(mesh, cam)
     u = np.random.default_rng(3).normal(size=(samples.n, 2))
     got = np.asarray(samples.lift @ u.ravel()).reshape(-1, 3)
