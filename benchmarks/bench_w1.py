@@ -226,12 +226,13 @@ def main():
         name, solver, path = args.one
         Path(path).write_text(json.dumps(run_one(name, solver)))
         return
+    import os
+
     from _results import write_section
 
+    load0 = os.getloadavg()[0]
     rows = []
     if args.before:
-        import os
-
         os.environ["OTSIL_BEFORE"] = str(Path(args.before).resolve())
     for name in args.only.split(",") if args.only else PROBLEMS:
         x, _, y, _, res, scale, desc = problem(name)
@@ -274,7 +275,9 @@ def main():
     body = "\n".join(
         [
             "W1 (p = 1, the paper's pixel strategy): `otsil.transport(p=1, solver='auto')` "
-            "(common-mass reduction + adaptive multiscale exact solves, `otsil.ot.w1`) vs POT "
+            "(common-mass reduction + adaptive multiscale exact solves, `otsil.ot.w1`: one "
+            "refinement pass per cell size, `level_rounds` pricing rounds on levels refined "
+            "further and `max_rounds` more on the finest, the defaults of `W1Options`) vs POT "
             "`ot.emd` on the full dense problem where it fits. Reference: `transport_w1` "
             "with no coarse nodes and every pair priced (certified exact W1). Time: median "
             f"of {args.repeat} runs, each in a fresh subprocess warmed by one small solve "
@@ -286,7 +289,10 @@ def main():
             "that solved the same problem (the sphere problems' renders changed for non-square "
             "targets: there `before` is the old strategy's own problem). "
             "`error` = the solver's own estimate (a bound on the binning error of node "
-            "pairs kept coarse; 0 = exact path).",
+            "pairs kept coarse; 0 = exact path). "
+            f"Load average (1 min) {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the "
+            "end (a shared 2-core machine: wall seconds include waiting for a core, read the "
+            "CPU column).",
             "",
             "| problem | N × M | solver | seconds | CPU s | peak MiB | cost rel. err | "
             "grad cos (1.5 px) | error est. |",

@@ -184,6 +184,21 @@ def test_multiscale_on_pooled_target_near_exact(budget):
     assert fast.cost == pytest.approx(plan_cost, rel=1e-9, abs=fast.cost_error_bound)
 
 
+def test_without_the_plan_the_solution_is_the_same():
+    """``return_plan=False`` (the pixel strategy's call) skips only the plan's assembly."""
+    x = blob(48, 20.0, 23.0, 14.0, 5, 0.2)
+    y = disc(48, 28.0, 24.0, 13.0)
+    kw = dict(p=1, solver="w1", exact_max_entries=0, coarse_max_entries=300)
+    with_plan, without = (
+        transport(x, None, y, None, **kw),
+        transport(x, None, y, None, return_plan=False, **kw),
+    )
+    assert with_plan.solver == "w1-multiscale" and with_plan.plan is not None
+    assert without.plan is None
+    assert without.cost == with_plan.cost and without.error == with_plan.error
+    np.testing.assert_array_equal(without.gradient, with_plan.gradient)
+
+
 @pytest.mark.parametrize("name", ["max_rounds", "level_rounds", "max_nodes"])
 def test_round_and_node_budgets_must_be_positive_integers(name):
     x = disc(16, 8.0, 8.0, 4.0)

@@ -83,7 +83,7 @@ class W1Options:
     neighbours: int = 4
     dilate: int = 0
     level_rounds: int = 2
-    max_rounds: int = 4
+    max_rounds: int = 3
     max_nodes: int = 40_000
 
     def __post_init__(self):
@@ -203,6 +203,17 @@ def _cell_key(cell: np.ndarray) -> np.ndarray:
     return pack_keys([cell[:, 0], cell[:, 1]], [_CELL_BITS, _CELL_BITS])
 
 
+def _dist(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Row-wise Euclidean distances of (K, 2) arrays (hypot: no (K, 2) temporaries squared)."""
+    return np.hypot(p[:, 0] - q[:, 0], p[:, 1] - q[:, 1])
+
+
+def _occupied(cell: np.ndarray) -> np.ndarray:
+    """The distinct rows of integer cells (K, 2)."""
+    key = np.unique(_cell_key(cell))
+    return np.column_stack([key >> _CELL_BITS, key & ((1 << _CELL_BITS) - 1)])
+
+
 @dataclass(frozen=True, eq=False)
 class _Nodes:
     """One side's grid nodes: node of each point, node masses, centroids, cell sizes."""
@@ -307,7 +318,7 @@ def _sparse_level(S: _Nodes, T: _Nodes, r, c, opt: W1Options, max_rounds: int):
     key = np.unique(r * m + c)
     r, c = key // m, key % m
     for _ in range(max_rounds):
-        cost = np.linalg.norm(sc[r] - tc[c], axis=1)
+        cost = _dist(sc[r], tc[c])
         M = sp.coo_matrix((cost + 1e-300, (r, c)), shape=(n, m))
         G, u, v = _emd(S.mass, T.mass, M, duals=True)
         G = sp.coo_matrix(G)
@@ -355,7 +366,7 @@ def _violators_near(S: _Nodes, T: _Nodes, edges, duals, pr: _Pricing):
     (ei, ej), (u, v) = edges, duals
     nr = np.concatenate([np.repeat(ei, pr.nb_t.shape[1]), pr.nb_s[ei].ravel()])
     nc = np.concatenate([pr.nb_t[ej].ravel(), np.repeat(ej, pr.nb_s.shape[1])])
-    rc = np.linalg.norm(S.centroid[nr] - T.centroid[nc], axis=1) - u[nr] - v[nc]
+    rc = _dist(S.centroid[nr], T.centroid[nc]) - u[nr] - v[nc]
     return nr[rc < pr.thr], nc[rc < pr.thr]
 
 
@@ -393,10 +404,13 @@ def _solve_remainder(xs, A, ys, B, opt: W1Options) -> _NodePlan:
         return _NodePlan(S, T, i, j, G[i, j], 1, True)
     origin = np.minimum(xs.min(axis=0), ys.min(axis=0))
     size = 1
-    while True:  # coarsest level small enough for a dense exact solve
-        ns, nt = (len(np.unique(_cell_key(cell_index(p, origin, size)))) for p in (xs, ys))
-        if ns * nt <= opt.coarse_max_entries:
-            break
+    # coarsest level small enough for a dense exact solve: each side's occupied cells
+    # at twice the size are its cells at this size halved (floor(floor(q) / 2) =
+    # floor(q / 2), and division by a power of two is exact), so only the first
+    # size reads every point
+    cells = [_occupied(cell_index(p, origin, size)) for p in (xs, ys)]
+    while len(cells[0]) * len(cells[1]) > opt.coarse_max_entries:
+        cells = [_occupied(c // 2) for c in cells]
         size *= 2
     s_size, t_size = np.full(n, size, np.int64), np.full(m, size, np.int64)
     S = _nodes(xs, A, s_size, cell_index(xs, origin, size))
@@ -434,7 +448,7 @@ def _to_split(S: _Nodes, T: _Nodes, edges, kappa: float, size: int):
     """Nodes of cell ``size`` whose mass travels less than ``kappa`` cell sizes and hold
     several points."""
     ei, ej = edges
-    d = np.linalg.norm(S.centroid[ei] - T.centroid[ej], axis=1)
+    d = _dist(S.centroid[ei], T.centroid[ej])
     ds = np.full(len(S.mass), np.inf)
     np.minimum.at(ds, ei, d)
     dt = np.full(len(T.mass), np.inf)
@@ -479,7 +493,7 @@ def _members(node, k):
 
 def _radius(p, mass, node, cen):
     """Mass-weighted mean distance of each node's points to its centroid."""
-    d = np.linalg.norm(p - cen[node], axis=1)
+    d = _dist(p, cen[node])
     k = len(cen)
     tot = np.bincount(node, weights=mass, minlength=k)
     return np.bincount(node, weights=mass * d, minlength=k) / tot
@@ -566,7 +580,12 @@ def transport_w1(x, a, y, b, *, warm_start=None, **options) -> TransportResult:
 def solve_w1(
     x, a, y, b, p: int, options: W1Options, *, warm_start=None, return_plan: bool = True
 ) -> TransportResult:
-    """:func:`transport_w1` with its options as a :class:`W1Options` (``p`` must be 1)."""
+    """:func:`transport_w1` with its options as a :class:`W1Options` (``p`` must be 1).
+
+    ``return_plan=False`` (what the pixel strategy passes unless it lifts the
+    relay plan) skips assembling the pixel-level plan of the multiscale path:
+    ``plan`` is None, the cost, gradient and marginals are the same.
+    """
     t0 = time.perf_counter()
     if p != 1:
         raise ValueError(f"the w1 solver is for p = 1, got p={p!r}; use solver='auto'")
@@ -586,7 +605,8 @@ def solve_w1(
         res = _solve_remainder(
             x[red.source], red.source_mass, y[red.target], red.target_mass, options
         )
-        plan, bound = _spread(res, red, (mom, y, options.plan_max_entries), (rows, cols))
+        budget = options.plan_max_entries if return_plan else -1  # -1: no plan formed
+        plan, bound = _spread(res, red, (mom, y, budget), (rows, cols))
         solver = "w1-exact" if res.exact else "w1-multiscale"
         fields = dict(solver=solver, levels=res.levels, cost_error_bound=bound)
     return TransportResult(
@@ -629,7 +649,7 @@ def _spread(res: _NodePlan, red: MassReduction, acc, sums):
         mom.add(red.source[r], ys[c], ww)
         triplets.append((red.source[r], red.target[c], ww))
     big = np.flatnonzero(~fine)
-    plan_ok = int(((ns * nt)[big]).sum()) <= plan_max_entries
+    plan_ok = 0 <= plan_max_entries and int(((ns * nt)[big]).sum()) <= plan_max_entries
     bound = 0.0
     if len(big):
         e = np.repeat(big, ns[big])
