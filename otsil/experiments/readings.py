@@ -58,8 +58,12 @@ READINGS = {
 #: Large Steps' step and λ (its defaults when written).
 LR, LAMBDA = 0.3, 19.0
 
+#: Renders 64² and 128², not the paper's 128² to 512²: an entropic reading's iteration
+#: costs tens of exact ones at 256² and over a hundred at 512² (Sinkhorn at p = 1; the
+#: figures are in ``docs/results.md``), so the paper's axis does not fit the experiment's
+#: budget; the exact readings at 256² and 512² are in the sweeps there.
 FULL = dict(source="armadillo", target="suzanne", max_faces=None, resolution=1024,
-            pixel_resolutions=(128, 256, 512), iterations=50, checkpoints=(10, 25, 50))  # fmt: skip
+            pixel_resolutions=(64, 128), iterations=50, checkpoints=(10, 25, 50))  # fmt: skip
 QUICK = dict(source="armadillo", target="suzanne", max_faces=1000, resolution=96,
              pixel_resolutions=(48, 96), iterations=6, checkpoints=(3, 6))  # fmt: skip
 
