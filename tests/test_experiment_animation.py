@@ -59,14 +59,36 @@ def test_the_edit_raises_the_arm_and_touches_only_its_region():
 @needs_data
 def test_animation_quick(tmp_path):
     from otsil.experiments import run_experiment
+    from otsil.experiments.animation import QUICK
 
     run_experiment("animation", tmp_path, quick=True)
     for name in ["animation.json", "animation.csv", "animation.gif", "edit.png", "edited.png",
-                 "filmstrip.png", "iou.png", "frames/frame_0000.png"]:  # fmt: skip
+                 "filmstrip.png", "iou.png", "frames/frame_0000.png", "animation_select.csv",
+                 "filmstrip_arm_vertices.png"]:  # fmt: skip
         assert (tmp_path / name).stat().st_size > 0, name
     doc = json.loads((tmp_path / "animation.json").read_text())
-    (row,) = doc["rows"]
-    assert row["final_iou"] > row["start_iou"]  # the mesh follows the edit
+    select = json.loads((tmp_path / "animation_select.json").read_text())["rows"]
+    assert [r["strategy"] for r in doc["rows"]] == list(QUICK["methods"])
+    assert len(select) == len(QUICK["methods"]) * len(QUICK["lr_grid"])
+    for row in doc["rows"]:
+        # each method runs at the one step of its selection marked chosen
+        (pick,) = [r["lr"] for r in select if r["method"] == row["strategy"] and r["chosen"]]
+        assert row["lr"] == pick and pick in QUICK["lr_grid"]
+        assert len(doc["iou"][row["method"]]) == row["iterations"] + 1
+    (pixel,) = [r for r in doc["rows"] if r["strategy"] == "pixels-w1"]
+    assert pixel["final_iou"] > pixel["start_iou"]  # the mesh follows the edit
     # the arm moves more than the rest of the body
-    assert row["inside_p95"] > 3 * row["outside_p95"] and row["n_outside"] > row["n_inside"]
-    assert len(doc["iou"][row["method"]]) == row["iterations"] + 1
+    assert pixel["inside_p95"] > 3 * pixel["outside_p95"] and pixel["n_outside"] > pixel["n_inside"]
+
+
+def test_step_rule_takes_the_largest_monotone_improving_step():
+    from otsil.experiments.animation import choose_step
+
+    rising, overshoot = [0.90, 0.93, 0.95], [0.90, 0.96, 0.91]
+    flat = [0.90, 0.90, 0.90]
+    assert choose_step({0.01: rising, 0.1: rising, 0.3: overshoot}) == 0.1
+    assert choose_step({0.01: rising, 0.3: rising}) == 0.3
+    # a dip within the tolerance still counts as monotone; a flat curve does not improve
+    assert choose_step({0.01: rising, 0.1: [0.90, 0.95, 0.9495], 0.3: flat}) == 0.1
+    # nothing qualifies: the smallest step
+    assert choose_step({0.03: overshoot, 0.01: flat, 0.3: overshoot}) == 0.01

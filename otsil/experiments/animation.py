@@ -3,8 +3,19 @@
 Render the Armadillo's silhouette with the front camera, cut the arm on the
 image's left (as seen by that camera) out with a box and turn it about the
 armpit (:func:`otsil.edit.rotate_region` with ``region``), then morph the
-mesh to the edited silhouette with the paper's pixel strategy (``pixels-w1``:
-W1, face means; the paper: "most appropriate for this task") and Large Steps.
+mesh to the edited silhouette with every registered strategy and the
+diffrast baseline (``METHODS``; the paper names the pixel strategy,
+``pixels-w1``, "most appropriate for this task") under Large Steps, no
+remeshing.
+
+*Step size by a rule, not by hand.* Each method first runs
+``select_iterations`` iterations at every step of ``lr_grid``; its step is
+the largest whose IoU curve is monotone over those iterations (never more
+than ``MONOTONE_TOL`` below its running best) and ends above its start
+(:func:`choose_step`); when no step qualifies, the smallest. An edit moves
+one part by tens of pixels: a step that overshoots it shows as an IoU that
+falls within the first iterations, so the rule takes the fastest step that
+does not.
 
 Reported: IoU to the edited mask per iteration, and how far the vertices
 *outside the edited region* moved, as the median and 95th percentile of
@@ -13,21 +24,22 @@ set of pixels the edit can change — displaced by more than half a pixel and
 either inside the cut box or receiving content from it — dilated by a margin
 (``margin`` of the image width); a vertex is outside it when its start
 projection is. Vertices inside are reported too, to show that the arm did move.
-
-The Large Steps step size is 0.01, not the library default 0.3 (tuned for
-metamorphoses that move everything far): the pixel strategy's W1 velocities
-have unit speed wherever the silhouettes differ, and with lr = 0.3 the arm
-overshoots and the IoU falls. The full run also runs the default for comparison.
 An animation ends when its silhouette stops improving: the run stops once the
 best IoU has not risen by 1e-3 for ``patience`` iterations (left alone, the
 pixel strategy's IoU slowly falls again after its peak).
 
-The pixel strategy renders at the camera's resolution here (``resolution=None``),
-not at its default 256² inside the 512² camera: with the target pooled to the
-coarser grid, boundary cells never balance exactly, the W1 velocities (unit
-speed wherever mass differs) never vanish, and the IoU to the edit falls from
-the first iteration (measured: 0.943 → 0.906 after 10 iterations at render
-128², 0.943 → 0.955 at render 512²).
+The pixel strategies render at the camera's resolution here
+(``resolution=None``), not at their default 256² inside the 512² camera:
+with the target pooled to the coarser grid, boundary cells never balance
+exactly, the W1 velocities (unit speed wherever mass differs) never vanish,
+and the IoU to the edit falls from the first iteration (measurements:
+``docs/results.md``).
+
+Outputs in ``out``: ``animation.csv`` / ``.json`` (one row per method at its
+chosen step), ``animation_select.csv`` / ``.json`` (the selection runs),
+``iou.png``; for the paper's pixel strategy the frames, ``animation.gif``,
+``filmstrip.png`` and ``filmstrip_arm.png``; for every method
+``filmstrip_arm_<method>.png``.
 """
 
 from __future__ import annotations
@@ -49,10 +61,49 @@ from otsil.mesh import Mesh
 EDIT = dict(
     pivot=(200.0, 205.0), angle=-25.0, radius=95.0, falloff=20.0, box=(0.0, 0.0, 200.0, 215.0)
 )
-FULL = dict(resolution=512, iterations=80, patience=10, max_faces=None, lrs=(0.01, 0.3),
-            save_every=2, frame_resolution=512, margin=0.02)  # fmt: skip
-QUICK = dict(resolution=128, iterations=8, patience=None, max_faces=20_000, lrs=(0.01,),
-             save_every=2, frame_resolution=128, margin=0.02)  # fmt: skip
+#: Every registered strategy and the baseline, by name.
+METHODS = ("pixels-w1", "pixels", "vertices", "centroids", "hybrid", "diffrast")
+#: The Large Steps steps the rule chooses from (λ at the integrator's default).
+LR_GRID = (0.01, 0.03, 0.1, 0.3)
+#: How far below its running best an IoU curve may dip and still count as monotone.
+MONOTONE_TOL = 1e-3
+FULL = dict(resolution=512, iterations=80, patience=10, max_faces=None, methods=METHODS,
+            lr_grid=LR_GRID, select_iterations=10, save_every=2, frame_resolution=512,
+            margin=0.02)  # fmt: skip
+QUICK = dict(resolution=128, iterations=8, patience=None, max_faces=20_000,
+             methods=("pixels-w1", "vertices", "diffrast"), lr_grid=(0.01, 0.3),
+             select_iterations=3, save_every=2, frame_resolution=128, margin=0.02)  # fmt: skip
+
+
+def choose_step(curves: dict[float, np.ndarray], tol: float = MONOTONE_TOL) -> float:
+    """The step the animation runs a method at, from its selection curves (see the module).
+
+    Parameters
+    ----------
+    curves : dict
+        Step size → IoU per iteration (index 0 = start) of a short run.
+    tol : float
+        A curve is monotone when no value is more than ``tol`` below the
+        maximum before it.
+
+    Returns
+    -------
+    float
+        The largest step whose curve is monotone and ends above its start;
+        the smallest step when none is.
+
+    Examples
+    --------
+    >>> choose_step({0.01: [0.9, 0.91, 0.92], 0.1: [0.9, 0.95, 0.96], 0.3: [0.9, 0.97, 0.8]})
+    0.1
+    """
+    ok = []
+    for lr, iou in curves.items():
+        iou = np.asarray(iou, dtype=float)
+        running = np.maximum.accumulate(iou)
+        if np.all(iou >= running - tol) and iou[-1] > iou[0]:
+            ok.append(lr)
+    return max(ok) if ok else min(curves)
 
 
 def armadillo_edit(mesh: Mesh, camera: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -141,21 +192,40 @@ def run(out, quick: bool = False) -> dict:
     region = binary_dilation(touched, iterations=margin)
     write_mask(out / "rendered.png", mask, overwrite=True)
     write_mask(out / "edited.png", edited, overwrite=True)
+    common = dict(resolution=cfg["resolution"], camera=camera, normalize=False, refine=None)
+    select_rows, chosen = [], {}
+    for m in cfg["methods"]:
+        curves = {}
+        for lr in cfg["lr_grid"]:
+            r = run_morph(mesh, edited, m, label=f"{m}, largesteps lr {lr:g}",
+                          iterations=cfg["select_iterations"], save=None, quality=False,
+                          integrator_options={"lr": lr}, strategy_options=_options(m),
+                          **common)  # fmt: skip
+            curves[lr] = r.result.iou
+            running = np.maximum.accumulate(r.result.iou)
+            select_rows.append({"method": m, "lr": lr, "start_iou": float(r.result.iou[0]),
+                                "final_iou": float(r.result.iou[-1]),
+                                "largest_dip": float(np.max(running - r.result.iou)),
+                                "cpu_s": r.cpu_seconds})  # fmt: skip
+        chosen[m] = choose_step(curves)
+        for row in select_rows[-len(cfg["lr_grid"]) :]:
+            row["chosen"] = row["lr"] == chosen[m]
     rows, runs = [], []
-    for lr in cfg["lrs"]:
-        label = f"pixels-w1, largesteps lr {lr:g}"
+    for m in cfg["methods"]:
+        lr = chosen[m]
+        label = f"{m}, largesteps lr {lr:g}"
         t = time.process_time()
-        r = run_morph(mesh, edited, "pixels-w1", label=label, iterations=cfg["iterations"],
-                      resolution=cfg["resolution"], camera=camera, normalize=False,
+        r = run_morph(mesh, edited, m, label=label, iterations=cfg["iterations"],
                       save=cfg["save_every"], integrator_options={"lr": lr},
-                      strategy_options={"resolution": None}, patience=cfg["patience"],
-                      min_delta=1e-3)  # fmt: skip
+                      strategy_options=_options(m), patience=cfg["patience"], min_delta=1e-3,
+                      **common)  # fmt: skip
         runs.append(r)
         res = r.result
-        row = {"method": label, "lr": lr, "stopped": res.stopped, "start_iou": float(res.iou[0]),
-               "final_iou": float(res.iou[-1]), "best_iou": float(res.iou.max()),
-               "best_iteration": int(np.argmax(res.iou)), "iterations": r.iterations,
-               "wall_s": r.wall_seconds, "cpu_s": r.cpu_seconds}  # fmt: skip
+        row = {"method": label, "strategy": m, "lr": lr, "stopped": res.stopped,
+               "start_iou": float(res.iou[0]), "final_iou": float(res.iou[-1]),
+               "best_iou": float(res.iou.max()), "best_iteration": int(np.argmax(res.iou)),
+               "iterations": r.iterations, "wall_s": r.wall_seconds,
+               "cpu_s": r.cpu_seconds}  # fmt: skip
         row.update(vertex_motion(mesh, res.mesh, camera, region))
         if r.quality is not None:
             row.update(r.quality.row())
@@ -163,7 +233,12 @@ def run(out, quick: bool = False) -> dict:
         print(f"{label}: IoU {row['start_iou']:.3f} -> {row['final_iou']:.3f}; outside the edit "
               f"median {row['outside_median']:.4f}, p95 {row['outside_p95']:.4f} of the diagonal "
               f"({time.process_time() - t:.0f} s CPU)", flush=True)  # fmt: skip
-    main = runs[0].result
+    # frames and GIF: the paper's pixel strategy (the first method when it is not run)
+    main = (
+        runs[list(cfg["methods"]).index("pixels-w1")].result
+        if "pixels-w1" in cfg["methods"]
+        else runs[0].result
+    )
     frames_dir = out / "frames"
     frames_dir.mkdir(exist_ok=True)
     frames, crop = [], _crop(mask, edited)
@@ -177,11 +252,28 @@ def run(out, quick: bool = False) -> dict:
     _filmstrip(main, camera, edited, cfg, out / "filmstrip.png", crop)
     upper = (crop[0], (crop[0] + crop[1]) / 2, crop[2], crop[3])  # the arm: the upper half
     _filmstrip(main, camera, edited, cfg, out / "filmstrip_arm.png", upper)
+    for m, r in zip(cfg["methods"], runs, strict=True):
+        _filmstrip(r.result, camera, edited, cfg, out / f"filmstrip_arm_{m}.png", upper)
     plot_runs(runs, out / "iou.png", title="Armadillo, raised left arm: IoU to the edited mask")
-    extra = {"config": {**cfg, "edit": EDIT, "margin_px": margin}, "machine": machine(),
+    extra = {"config": {**cfg, "edit": EDIT, "margin_px": margin, "rule": _RULE},
+             "machine": machine(), "chosen_lr": chosen,
              "iou": {r.label: [float(v) for v in r.result.iou] for r in runs}}  # fmt: skip
     write_table(rows, out, "animation", extra=extra)
-    return {"rows": rows}
+    write_table(select_rows, out, "animation_select", extra={"rule": _RULE})
+    return {"rows": rows, "select": select_rows}
+
+
+_RULE = (
+    "the largest lr of lr_grid whose IoU over select_iterations never falls more than "
+    f"{MONOTONE_TOL:g} below its running best and ends above its start; else the smallest"
+)
+
+
+def _options(method: str) -> dict:
+    """Pixel strategies render at the camera's resolution (see the module); others: defaults."""
+    from otsil.animation import uses_pixels
+
+    return {"resolution": None} if uses_pixels(method) else {}
 
 
 def _edit_figure(mask, edited, region, path):
