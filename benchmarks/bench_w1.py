@@ -4,6 +4,8 @@ Problems (deterministic):
 
 - ``px512_overlap`` / ``px512_disjoint``: pixels → pixels at 512² (≈ 7·10⁴ a side), an
   ellipse against a star, overlapping or far apart;
+- ``px512_touching``: two ellipses at 512² whose masks meet along one pixel column
+  (no shared pixel);
 - ``strategy256_iouXX``: the pixel strategy's case — source = a silhouette's pixel
   centres at 256², mapped to the target's 1024² pixel units, target =
   ``coarsen_mask(mask_1024, 4)``, at several IoU;
@@ -118,6 +120,10 @@ def problem(name):
         x = pixels(ellipse_px(h, w, 200, h / 2, 110, 110))
         y = pixels(ellipse_px(h, w, 200 + dx, h / 2, 200, 70))
         return x, None, y, None, max(h, w), 1.0, f"pixels → pixels {w}×{h}, {name}"
+    if name == "px512_touching":  # two ellipses whose masks meet along one column
+        x = pixels(ellipse_mask(512, 0.3, 0.5, 0.2, 0.25))
+        y = pixels(ellipse_mask(512, 0.7, 0.5, 0.2, 0.15))
+        return x, None, y, None, 512, 1.0, "pixels → pixels 512², touching"
     if name.startswith("px"):
         res = int(name[2:5])
         disjoint = name.endswith("disjoint")
@@ -142,6 +148,7 @@ PROBLEMS = [
     "px128_overlap",
     "px512_overlap",
     "px512_disjoint",
+    "px512_touching",
     "strategy256_iou90",
     "strategy256_iou60",
     "strategy256_iou30",
