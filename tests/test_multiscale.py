@@ -274,3 +274,56 @@ def test_relative_blur_stops_early_and_stays_close():
     assert early.iterations < full.iterations
     assert early.cost == pytest.approx(full.cost, rel=0.01)
     assert _cos(early.gradient.ravel(), full.gradient.ravel()) > 0.999
+
+
+def _two_discs(seed: int, n: int = 600):
+    """Random points on one disc's pixels and the pixel centres of another, at 64²."""
+    rng = np.random.default_rng(seed)
+    cx, cy, r = rng.uniform(22, 42, 2), rng.uniform(22, 42, 2), rng.uniform(8, 13, 2)
+    src = _pixels(_disk_mask(64, cx[0], cy[0], r[0]))
+    x = src[rng.integers(0, len(src), n)] + rng.uniform(-0.5, 0.5, (n, 2))
+    return x, _pixels(_disk_mask(64, cx[1], cy[1], r[1]))
+
+
+@settings(deadline=None, max_examples=12)
+@given(
+    seed=st.integers(0, 2**16),
+    source_cell=st.sampled_from([0.0, 2.0]),
+    target_cell=st.sampled_from([None, 0.0]),
+    prepare_final=st.booleans(),
+)
+def test_cost_error_bound_holds_against_exact(seed, source_cell, target_cell, prepare_final):
+    x, y = _two_discs(seed)
+    _, exact = _exact(x, y, 2)
+    r = solve_multiscale(x, None, y, None, 2, error_bound=True, source_cell=source_cell,
+                         target_cell=target_cell, prepare_final=prepare_final)  # fmt: skip
+    assert r.cost_error_bound >= 0.0
+    # the bound is cost minus a dual value: that value may not exceed the exact W2²
+    assert r.cost - r.cost_error_bound <= exact * (1 + 1e-12)
+    # and it is not vacuous: within the entropic blur (ε = 1 px²) of the true excess
+    assert r.cost_error_bound <= max(r.cost - exact, 0.0) + 1.0
+
+
+def test_cost_error_bound_holds_at_p1(overlap_problem):
+    x, y, _ = overlap_problem
+    _, exact = _exact(x, y, 1)
+    r = solve_multiscale(x, None, y, None, 1, blur=0.25, error_bound=True)
+    assert 0.0 <= r.cost - exact <= r.cost_error_bound <= 0.05 * exact
+
+
+def test_cost_error_bound_is_only_computed_when_asked(overlap_problem):
+    x, y, _ = overlap_problem
+    assert solve_multiscale(x, None, y, None).cost_error_bound is None
+
+
+def test_skipping_the_stage_before_the_final_one_stays_within_the_bound():
+    x, y = _two_discs(7, n=1500)
+    _, exact = _exact(x, y, 2)
+    full = solve_multiscale(x, None, y, None, error_bound=True, source_cell=2.0,
+                            prepare_final=True)  # fmt: skip
+    skip = solve_multiscale(x, None, y, None, error_bound=True, source_cell=2.0)
+    assert skip.iterations < full.iterations  # one ε stage fewer on the final level
+    assert skip.converged and skip.epsilon == full.epsilon == pytest.approx(1.0)
+    assert abs(skip.cost - full.cost) <= max(skip.cost_error_bound, full.cost_error_bound)
+    assert skip.cost - skip.cost_error_bound <= exact
+    assert _cos(skip.gradient.ravel(), full.gradient.ravel()) > 0.999

@@ -36,7 +36,14 @@ except ImportError as e:  # a hard dependency: say what to install, never fall b
         "pip install 'numba>=0.60'"
     ) from e
 
-__all__ = ["grid_cells", "group_by", "prune", "refine_pairs", "refine_source_pairs"]
+__all__ = [
+    "grid_cells",
+    "group_by",
+    "prune",
+    "refine_pairs",
+    "refine_source_pairs",
+    "support_c_transform",
+]
 
 
 @njit(cache=True, nogil=True)
@@ -337,6 +344,37 @@ def group_by(par, n_groups):
     return order, ptr
 
 
+@njit(cache=True, nogil=True)
+def support_c_transform(pattern, s_range, t_range, src, tgt, p):
+    """``φ_i = min_j |x_i − y_j|^p − ψ_j`` over the points ``j`` of the cells paired with
+    point ``i``'s cell.
+
+    ``pattern = (ptr, cols)`` pairs source cells with target cells (CSR);
+    the points of source cell ``I`` are ``s_range[I]:s_range[I + 1]`` (and
+    likewise ``t_range`` for target cells): the pyramids keep each cell's
+    points contiguous. ``src = (x0, x1)``, ``tgt = (y0, y1, ψ)``. A point
+    whose cell has no pair gets ``+inf``.
+    """
+    ptr, cols = pattern
+    x0, x1 = src
+    y0, y1, psi = tgt
+    phi = np.empty(s_range[-1])
+    for big in range(len(ptr) - 1):
+        for i in range(s_range[big], s_range[big + 1]):
+            best = np.inf
+            for k in range(ptr[big], ptr[big + 1]):
+                jc = cols[k]
+                for j in range(t_range[jc], t_range[jc + 1]):
+                    d0 = x0[i] - y0[j]
+                    d1 = x1[i] - y1[j]
+                    c = d0 * d0 + d1 * d1
+                    if p != 2:
+                        c = np.sqrt(c)
+                    best = min(best, c - psi[j])
+            phi[i] = best
+    return phi
+
+
 #: The compiled kernels, and about how long compiling them all takes (CPU seconds, more
 #: on a loaded machine).
 KERNELS = (
@@ -350,6 +388,7 @@ KERNELS = (
     _compact,
     grid_cells,
     group_by,
+    support_c_transform,
 )
 COMPILE_SECONDS = 10.0
 

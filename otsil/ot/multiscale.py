@@ -87,6 +87,8 @@ class MultiscaleOptions:
     target_cell: float | None = None
     relative_blur: float = 0.0
     source_cell: float = 0.0
+    prepare_final: bool = False
+    error_bound: bool = False
 
     def __post_init__(self):
         for name in ("tol", "blur", "cell") + (("truncate",) if self.truncate is not None else ()):
@@ -475,6 +477,11 @@ class _LevelState:
         )
 
 
+def _prepares_last(stage: _Stage, nxt: _Stage) -> bool:
+    """Whether ``stage`` is the one before the schedule's last on the last's grid level."""
+    return nxt.last and stage.level == nxt.t_final
+
+
 def _descend(st: _LevelState, stage: _Stage, final: bool, pyr, p: int, truncate: float):
     """Refine ``st`` in place down to the levels of ``stage`` (``pyr = (src, tgt)``).
 
@@ -605,7 +612,8 @@ def solve_multiscale(
         error of its target marginal, ``converged`` whether ``error ≤ tol``,
         ``iterations`` the total number of Sinkhorn updates over all levels,
         ``levels`` the number of grid levels (source, target) solved on, ``epsilon`` the final
-        ε, ``state`` a :class:`MultiscaleState`.
+        ε, ``state`` a :class:`MultiscaleState`, ``cost_error_bound`` the bound of
+        ``error_bound`` (None unless asked for).
 
     Examples
     --------
@@ -648,9 +656,12 @@ def solve_multiscale_with(
     st = _LevelState(top, top, _dense_support(xc, yc, p), np.zeros(len(xc)), np.zeros(len(yc)))
     g_levels: list = [None] * (top + 1)
     iters, solved, w_est = 0, set(), 0.0  # w_est: W_p of the latest plan, for relative_blur
-    for stage in _schedule(diameter, target.sizes, p, options):
+    stages = _schedule(diameter, target.sizes, p, options)
+    for k, stage in enumerate(stages):
         # 1. is this the final ε? the schedule's last, or fine enough relative to W_p
         final = stage.last or stage.sigma <= options.relative_blur * w_est
+        if not (final or options.prepare_final) and _prepares_last(stage, stages[k + 1]):
+            continue
         # 2. go down the pyramid to the levels this ε is solved on
         _descend(st, stage, final, pyr, p, truncate)
         # 3. Sinkhorn at this ε: coarse levels only prepare the next, to inner_tol
@@ -672,6 +683,7 @@ def solve_multiscale_with(
             w_est = _dot(st.data, st.sup.cost) ** (1 / p)
     state = MultiscaleState(y=y, b=b, p=p, eps=stage.eps, target=target, g_levels=g_levels)
     out = _finish(st, src, target, (x, y, p), return_plan)
+    bound = _cost_error_bound(st, src, target, p, out["cost"]) if options.error_bound else None
     return TransportResult(
         **out,
         p=p,
@@ -683,6 +695,7 @@ def solve_multiscale_with(
         state=state,
         epsilon=stage.eps,
         levels=len(solved),
+        cost_error_bound=bound,
     )
 
 
@@ -714,11 +727,46 @@ def _reusable_target(ws, y, b, cell) -> _Target | None:
     return ws.target
 
 
-def _cells(pyramid: _Pyramid, level: int):
-    """Which cell of ``level`` each point is in, and each cell's ``Σ a_i |x_i − x_cell|²``."""
+def _point_ranges(pyramid: _Pyramid, level: int) -> np.ndarray:
+    """The points of each cell of ``level`` as a pointer: cell k holds ``[ptr[k], ptr[k+1])``."""
     ptr = np.arange(len(pyramid.levels[level].x) + 1)
     for lv in range(level, 0, -1):
         ptr = pyramid.levels[lv].child_ptr[ptr]
+    return ptr
+
+
+def _cost_error_bound(st: _LevelState, src: _Pyramid, target: _Target, p: int, cost: float):
+    """``cost`` minus a dual lower bound on W_p^p (see ``error_bound`` of :func:`solve_multiscale`).
+
+    The target potential on the points is the final level's, expanded to first
+    order around each cell's centroid with the final plan's slope; its
+    c-transform is taken over the target points of the cells paired with each
+    source point's cell on the final support.
+    """
+    tgt = target.pyramid
+    y = tgt.levels[0].x
+    psi = st.g
+    if st.t_level:
+        ys = tgt.levels[st.t_level].x
+        _, sy = _slopes(st.sup, st.sup.matrix(st.data), src.levels[st.s_level].x, ys, p)
+        cell, _ = target.cells_of(st.t_level)
+        psi = st.g[cell] + np.einsum("ij,ij->i", _rows(sy, cell), y - _rows(ys, cell))
+    phi = _loops.support_c_transform(
+        (st.sup.indptr, st.sup.indices),
+        _point_ranges(src, st.s_level),
+        _point_ranges(tgt, st.t_level),
+        tuple(_columns(src.levels[0].x)),
+        (*_columns(y), psi),
+        p,
+    )
+    a = src.levels[0].a
+    dual = _dot(a, np.where(a > 0, phi, 0.0)) + _dot(tgt.levels[0].a, psi)
+    return max(cost - dual, 0.0)
+
+
+def _cells(pyramid: _Pyramid, level: int):
+    """Which cell of ``level`` each point is in, and each cell's ``Σ a_i |x_i − x_cell|²``."""
+    ptr = _point_ranges(pyramid, level)
     cell = segment_ids(ptr)
     pts = pyramid.levels[0]
     dev = pts.x - _rows(pyramid.levels[level].x, cell)
