@@ -83,7 +83,7 @@ class MultiscaleOptions:
     inner_tol: float = 3e-3
     inner_iter: int = 300
     inner_stall: float = 0.1
-    omega: float = 1.6
+    omega: float = 1.5
     target_cell: float | None = None
     relative_blur: float = 0.0
     source_cell: float = 0.0
@@ -573,7 +573,9 @@ def solve_multiscale(
             the finer level removes that smooth residual faster.
         omega : float
             Over-relaxation of the target scaling, in [1, 2) (1: plain Sinkhorn);
-            it drops to 1 at a level as soon as the error grows.
+            it drops to 1 at a level as soon as the error grows. Default 1.5,
+            whose update ``v (v̂/v)^1.5`` takes a square root per column
+            instead of a power, the costliest vector operation of a sweep.
         target_cell : float, optional
             At the final ε (p = 2) the target stays binned on its coarsest grid
             level with cells of at most this size in pixels, and only the source

@@ -94,7 +94,10 @@ def _relaxed(old: np.ndarray, new: np.ndarray, w: float) -> np.ndarray:
         return new
     new /= old
     np.clip(new, 1e-100, 1e100, out=new)
-    new **= w
+    if w == 1.5:  # r·√r: a vectorised square root instead of a scalar power per entry
+        new *= np.sqrt(new)
+    else:
+        new **= w
     new *= old
     return new
 
