@@ -11,6 +11,13 @@ the evaluation stage is one `rasterize_mask` (the morph's IoU), also timed.
 ``--ab '{"inner_stall": 0.2}' --strategies centroids`` runs the loop with and
 without those transport options in one process, interleaved, and prints
 CPU seconds per iteration and IoUs (nothing is written).
+
+``--replay '{"prepare_final": true, "omega": 1.6}'`` runs the loop once with the
+current options, keeps the mesh at a few iterations, and solves each of those
+iterations' transport problems with and without the given options (the
+target's pyramid warm, as in the loop), interleaved: CPU seconds, and the
+cost difference against each solve's ``cost_error_bound`` (written to
+RESULTS.md, section ``bench_morph_replay``).
 """
 
 from __future__ import annotations
@@ -98,16 +105,92 @@ def ab_rows(iters: int, options: dict, strategies: list[str], rounds: int = 1) -
                               "load": os.getloadavg()[0]}), flush=True)  # fmt: skip
 
 
+def replay_rows(iters: int, options: dict, strategies: list[str], rounds: int = 3) -> None:
+    """The loop's own transport problems solved with and without ``options`` (same process).
+
+    Armadillo → Suzanne at 1024², no remeshing: the mesh after iterations
+    1, 5, 10, 25, 50, … up to ``iters``, its samples against the target, solved
+    ``rounds`` times each way (A: the current defaults, B: with ``options``),
+    interleaved; the median CPU seconds of each, and each solve's cost and
+    ``cost_error_bound``.
+    """
+    from otsil.estimator import Target
+    from otsil.ot import transport
+
+    marks = [k for k in (1, 5, 10, 25, 50, 100, 200) if k <= iters]
+    body = [
+        "## The loop's transport problems, replayed (issue 21)",
+        "",
+        f"Armadillo → Suzanne at 1024², no remeshing: the mesh after iterations {marks} of "
+        f"one run, each iteration's samples against the target solved {rounds} times with "
+        f"the current defaults (A) and with `{json.dumps(options)}` (B), interleaved in one "
+        "process, the target's pyramid warm as in the loop; median CPU seconds "
+        "(`time.process_time`). *bound*: A's `cost_error_bound` (an upper bound on "
+        "cost − W2²; B's in brackets).",
+        "",
+        "| strategy | iteration | samples | CPU s A | CPU s B | A / B | cost A | cost B "
+        "| cost A − B | bound A (B) | within |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for strategy in strategies:
+        meshes = {}
+
+        def keep(rec, mesh, meshes=meshes):
+            if rec.iteration in marks:
+                meshes[rec.iteration] = mesh
+
+        r = otsil.morph("armadillo", "suzanne", strategy=strategy, iterations=iters, save=None,
+                        refine=None, callback=keep)  # fmt: skip
+        est = otsil.make_strategy(strategy)
+        target = Target.from_mask(r.target)
+        tot = {"A": [], "B": []}
+        for k in sorted(meshes):
+            smp = est.sample(meshes[k], r.camera)
+            solver, opts = est.transport_setup("auto", smp, target)
+            args = (smp.positions, smp.masses, target.points, target.masses)
+            warm = transport(*args, p=smp.p, solver=solver, return_plan=False, **opts).state
+            runs = {"A": [], "B": []}
+            for rnd in range(rounds):
+                for name in ("A", "B") if rnd % 2 == 0 else ("B", "A"):
+                    kw = {**opts, "error_bound": True, **(options if name == "B" else {})}
+                    c0 = time.process_time()
+                    res = transport(*args, p=smp.p, solver=solver, warm_start=warm,
+                                    return_plan=False, **kw)  # fmt: skip
+                    runs[name].append((time.process_time() - c0, res))
+            (ca, ra), (cb, rb) = ((float(np.median([t for t, _ in runs[n]])), runs[n][0][1])
+                                  for n in ("A", "B"))  # fmt: skip
+            tot["A"].append(ca)
+            tot["B"].append(cb)
+            diff = ra.cost - rb.cost
+            ok = abs(diff) <= max(ra.cost_error_bound, rb.cost_error_bound)
+            body.append(
+                f"| {strategy} | {k} | {smp.n} | {ca:.3f} | {cb:.3f} | {ca / cb:.2f} | "
+                f"{ra.cost:.2f} | {rb.cost:.2f} | {diff:+.3f} | {ra.cost_error_bound:.2f} "
+                f"({rb.cost_error_bound:.2f}) | {'yes' if ok else 'no'} |"
+            )
+            print(body[-1], flush=True)
+        body.append(
+            f"| {strategy} | all | | {sum(tot['A']):.3f} | {sum(tot['B']):.3f} | "
+            f"{sum(tot['A']) / sum(tot['B']):.2f} | | | | | |"
+        )
+    body += ["", f"Load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores."]
+    write_section("bench_morph_replay", "\n".join(body))
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--default", action="store_true", help="only the default's rows at 512²")
     ap.add_argument("--ab", type=json.loads, help="JSON transport options to A/B against none")
+    ap.add_argument("--replay", type=json.loads, help="JSON transport options to replay against")
     ap.add_argument("--strategies", default="vertices,centroids,pixels,diffrast")
     ap.add_argument("--rounds", type=int, default=1)
     args = ap.parse_args()
     if args.default:
         default_rows(args.iters)
+        return
+    if args.replay is not None:
+        replay_rows(args.iters, args.replay, args.strategies.split(","), max(args.rounds, 3))
         return
     if args.ab is not None:
         ab_rows(args.iters, args.ab, args.strategies.split(","), args.rounds)

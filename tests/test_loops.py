@@ -144,3 +144,23 @@ def test_bin_sums_masses_and_centroids_per_cell(spread):
         assert m[i] == pytest.approx(a[members].sum(), rel=1e-12, abs=1e-15)
         w = a[members] if a[members].sum() > 0 else np.ones(len(members))
         np.testing.assert_allclose(c[i], (w[:, None] * x[members]).sum(0) / w.sum(), rtol=1e-12)
+
+
+@settings(deadline=None, max_examples=20)
+@given(seed=st.integers(0, 2**16), w=st.sampled_from([1.0, 1.5, 1.6, 1.9]))
+def test_sweep_vector_loops_match_numpy(seed, w):
+    from otsil.ot.sinkhorn import _inverse, _relaxed
+
+    rng = np.random.default_rng(seed)
+    n = 300
+    v = np.exp(rng.uniform(-60, 60, n))  # scalings far from 1, as before an absorption
+    c = np.exp(rng.uniform(-60, 60, n))
+    c[rng.random(n) < 0.1] = 0.0  # empty columns keep their scaling
+    b = rng.uniform(0, 1, n)
+    expected = _relaxed(v, np.divide(1.0, c, out=v.copy(), where=c > 0), w)
+    got, lo, hi = _loops.relaxed_columns(v, c, w)
+    np.testing.assert_allclose(got, expected, rtol=1e-13)
+    assert (lo, hi) == (got.min(), got.max())
+    err = np.abs(b * v * c - b).sum()
+    assert _loops.column_error(b, v, c) == pytest.approx(err, rel=1e-12)
+    np.testing.assert_array_equal(_loops.inverse(c.copy()), _inverse(c))

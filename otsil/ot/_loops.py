@@ -1,4 +1,10 @@
-"""Compiled loops of the multiscale solver's refinement (see :mod:`otsil.ot.multiscale`).
+"""Compiled loops of the multiscale solver (see :mod:`otsil.ot.multiscale`).
+
+Most are the refinement's; :func:`inverse`, :func:`column_error` and
+:func:`relaxed_columns` are the vector operations of a sparse Sinkhorn sweep
+(:class:`otsil.ot.sinkhorn.SparseKernel`), one pass each instead of several
+numpy temporaries: with a few kernel pairs per column they cost about half as
+much as the sweep's two sparse mat-vecs.
 
 Carrying a truncated kernel one grid level down touches every candidate pair
 a few times: its cost, its kernel value, its row and column sums and maxima,
@@ -42,6 +48,9 @@ __all__ = [
     "prune",
     "refine_pairs",
     "refine_source_pairs",
+    "column_error",
+    "inverse",
+    "relaxed_columns",
     "support_c_transform",
 ]
 
@@ -345,6 +354,43 @@ def group_by(par, n_groups):
 
 
 @njit(cache=True, nogil=True)
+def inverse(r):
+    """``1 / r`` in place, 0 where ``r`` is 0 (an empty row); returns ``r``."""
+    for i in range(len(r)):
+        r[i] = 1.0 / r[i] if r[i] > 0 else 0.0
+    return r
+
+
+@njit(cache=True, nogil=True)
+def column_error(b, v, c):
+    """L1 error ``Σ_j |b_j v_j c_j − b_j|`` of a plan's column marginal (``c``: column sums
+    of the row-scaled kernel, so the plan's column sums are ``b v c``)."""
+    err = 0.0
+    for j in range(len(b)):
+        err += abs(b[j] * v[j] * c[j] - b[j])
+    return err
+
+
+@njit(cache=True, nogil=True)
+def relaxed_columns(v, c, w):
+    """The column scaling over-relaxed from ``v``: ``v r^w`` with ``r = (1/c) / v`` clipped
+    to [1e-100, 1e100] (``r = 1`` for an empty column, ``c = 0``), ``r^1.5`` as
+    ``r √r``; returns it (a new array) with its minimum and maximum."""
+    out = np.empty(len(v))
+    lo, hi = np.inf, 0.0
+    for j in range(len(v)):
+        new = 1.0 / c[j] if c[j] > 0 else v[j]
+        if w != 1.0:
+            r = min(max(new / v[j], 1e-100), 1e100)
+            r = r * np.sqrt(r) if w == 1.5 else r**w
+            new = r * v[j]
+        out[j] = new
+        lo = min(lo, new)
+        hi = max(hi, new)
+    return out, lo, hi
+
+
+@njit(cache=True, nogil=True)
 def support_c_transform(pattern, s_range, t_range, src, tgt, p):
     """``φ_i = min_j |x_i − y_j|^p − ψ_j`` over the points ``j`` of the cells paired with
     point ``i``'s cell.
@@ -388,6 +434,9 @@ KERNELS = (
     _compact,
     grid_cells,
     group_by,
+    inverse,
+    column_error,
+    relaxed_columns,
     support_c_transform,
 )
 COMPILE_SECONDS = 10.0

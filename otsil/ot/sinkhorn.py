@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from otsil.ot import _loops
 from otsil.ot.gradient import cost_matrix
 from otsil.ot.options import make_options
 from otsil.ot.result import (
@@ -140,7 +141,7 @@ def scale(kernel, rules: ScalingRules):
         if kernel.rescue_columns(u, cs):
             u, v = np.ones(n), np.ones(m)
             continue
-        v = _relaxed(v, kernel.column_scaling(v, cs), w)
+        v = kernel.relaxed_column_scaling(v, cs, w)
         # (4) absorption keeps the scalings finite however far the potentials move
         if kernel.should_absorb(u, v):
             kernel.absorb(u, v)
@@ -217,6 +218,10 @@ class DenseKernel:
         """The exact column scaling ``b / c`` (columns are positive: see :meth:`rescue_columns`)."""
         return self.b / c
 
+    def relaxed_column_scaling(self, v: np.ndarray, c: np.ndarray, w: float) -> np.ndarray:
+        """The column scaling over-relaxed by ``w`` from ``v`` (a new array)."""
+        return _relaxed(v, self.column_scaling(v, c), w)
+
     def rescue_columns(self, u: np.ndarray, cs: np.ndarray) -> bool:
         if np.all(cs > 1e-280):
             return False
@@ -259,28 +264,39 @@ class SparseKernel:
         self.K = sp.csr_matrix((self.data, self.indices, self.indptr), shape=self.shape)
         self.Kt = self.K.T  # a CSC view sharing ``data``: its mat-vec is as fast, no copy
         self.lu, self.lv = np.zeros(self.shape[0]), np.zeros(self.shape[1])
+        self._v_range = (None, 1.0, 1.0)  # the last relaxed column scaling, its min and max
 
     def row_scaling(self, v: np.ndarray) -> np.ndarray:
         """The exact row scaling ``1 / K (b v)`` (0 on empty rows)."""
-        return _inverse(self.K @ (self.b * v))
+        return _loops.inverse(self.K @ (self.b * v))
 
     def col_sums(self, u: np.ndarray) -> np.ndarray:
         """``c = Kᵀ (a u)``: the plan's column sums are ``b v c``."""
         return self.Kt @ (self.a * u)
 
     def column_error(self, v: np.ndarray, c: np.ndarray) -> float:
-        """L1 error ``‖b v c − b‖₁`` of the plan's column marginal."""
-        return float(np.abs(self.b * v * c - self.b).sum())
+        """L1 error ``‖b v c − b‖₁`` of the plan's column marginal (one compiled pass)."""
+        return float(_loops.column_error(self.b, v, c))
 
     def column_scaling(self, v: np.ndarray, c: np.ndarray) -> np.ndarray:
         """The exact column scaling ``1 / c``; an empty column keeps its scaling ``v``."""
         return np.divide(1.0, c, out=v.copy(), where=c > 0)
 
+    def relaxed_column_scaling(self, v: np.ndarray, c: np.ndarray, w: float) -> np.ndarray:
+        """:meth:`column_scaling` over-relaxed by ``w`` from ``v`` (one compiled pass, which
+        also keeps the new scaling's range for :meth:`should_absorb`)."""
+        out, lo, hi = _loops.relaxed_columns(v, c, float(w))
+        self._v_range = (out, lo, hi)
+        return out
+
     def rescue_columns(self, u: np.ndarray, cs: np.ndarray) -> bool:
         return False  # an empty column keeps its scaling (see :func:`scale`)
 
     def should_absorb(self, u: np.ndarray, v: np.ndarray) -> bool:
-        return bool(v.max() > 1e50 or v.min() < 1e-50 or u.max() > 1e50)
+        last, lo, hi = self._v_range
+        if last is not v:  # not the scaling this kernel last relaxed: measure it
+            lo, hi = v.min(), v.max()
+        return bool(hi > 1e50 or lo < 1e-50 or u.max() > 1e50)
 
     def absorb(self, u: np.ndarray, v: np.ndarray) -> None:
         self.data *= u[self.rows]
