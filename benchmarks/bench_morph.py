@@ -206,13 +206,21 @@ def main():
     for _ in range(3):
         rasterize_mask(mesh, cam, topology=topology)
     mask_s = (time.perf_counter() - t) / 3
-    rows = []
+    rows, load0 = [], os.getloadavg()[0]
     for strategy, target in TARGETS.items():
-        r = otsil.morph("armadillo", "suzanne", strategy=strategy, iterations=args.iters, save=None)
+        ticks: list[float] = []
+
+        def tick(rec, mesh, ticks=ticks):
+            ticks.append(time.process_time())
+
+        r = otsil.morph("armadillo", "suzanne", strategy=strategy, iterations=args.iters, save=None,
+                        callback=tick)  # fmt: skip
         per = {k: float(np.median([h.seconds.get(k, 0.0) for h in r.history[2:]])) for k in STAGES}
         total = sum(per.values())
-        rows.append((strategy, per, total, target, r.history[-1].iou))
-        print(strategy, {k: round(v, 3) for k, v in per.items()}, round(total, 3))
+        cpu = float(np.median(np.diff(ticks)[1:]))  # iterations 2..N, as the stages
+        rows.append((strategy, per, total, target, r.history[-1].iou, cpu))
+        print(strategy, {k: round(v, 3) for k, v in per.items()}, round(total, 3), round(cpu, 3))
+    base_cpu = {row[0]: row[5] for row in rows}["diffrast"]
     t = time.perf_counter()
     demo = otsil.morph("puppet", "blob", iterations=100, resolution=512, save=None)
     demo_s = time.perf_counter() - t
@@ -220,18 +228,23 @@ def main():
         "## Morph loop, seconds per iteration (issue 6)",
         "",
         f"Armadillo (99,976 faces) → Suzanne, 1024², default integrator, median over "
-        f"iterations 2–{args.iters}. One 1024² rasterization of Armadillo in this run: "
+        f"iterations 2–{args.iters}; *CPU s/it*: the median CPU seconds (`time.process_time`) "
+        f"between iterations 2–{args.iters}, and its ratio to diffrast's in this run (issue 21's "
+        f"acceptance: vertices and centroids ≤ 1.0, pixels ≤ 1.2). "
+        f"One 1024² rasterization of Armadillo in this run: "
         f"{raster * 1e3:.0f} ms; its mask alone (`rasterize_mask`, what *evaluate* runs): "
         f"{mask_s * 1e3:.0f} ms.",
         "",
-        "| strategy | " + " | ".join(STAGES) + " | total | target | total / raster | IoU |",
-        "|---|" + "---|" * (len(STAGES) + 4),
+        "| strategy | " + " | ".join(STAGES) + " | total | target | total / raster | IoU "
+        "| CPU s/it | CPU / diffrast |",
+        "|---|" + "---|" * (len(STAGES) + 6),
     ]
-    for strategy, per, total, target, score in rows:
+    for strategy, per, total, target, score, cpu in rows:
         cells = " | ".join(f"{per[k]:.3f}" for k in STAGES)
         tgt = f"≤ {target}" if target else "–"
         body.append(
-            f"| {strategy} | {cells} | {total:.3f} | {tgt} | {total / raster:.1f} | {score:.3f} |"
+            f"| {strategy} | {cells} | {total:.3f} | {tgt} | {total / raster:.1f} | {score:.3f} "
+            f"| {cpu:.3f} | {cpu / base_cpu:.2f} |"
         )
     body += [
         "",
@@ -239,8 +252,8 @@ def main():
         f"end to end (target ≤ 60 s), final IoU {demo.history[-1].iou:.3f}.",
         "",
         f"Stage times are wall clock (the morph's own record): with other processes on the "
-        f"machine they run long. Load average at the end of the run: {os.getloadavg()[0]:.2f} "
-        f"on {os.cpu_count()} cores.",
+        f"machine they run long. Load average {load0:.2f} at the start of the run and "
+        f"{os.getloadavg()[0]:.2f} at the end, on {os.cpu_count()} cores.",
     ]
     write_section("bench_morph", "\n".join(body))
 

@@ -32,7 +32,14 @@ converge slowly there and say so (``converged=False``).
 
 Coarse levels only prepare the finer ones: they stop at ``inner_tol``, or
 once their error stalls (``inner_stall``), leaving a smooth residual that the
-next level removes faster than the coarse one would.
+next level removes faster than the coarse one would. For the same reason the
+ε stage just before the final one is skipped when it would be solved on the
+final stage's own grid level (``prepare_final``): the final stage is refined
+from the last coarser level directly at its ε, on a narrower support.
+
+On request (``error_bound``) the result carries ``cost_error_bound``, an
+upper bound on ``cost − W_p^p`` from a dual feasible pair built from the
+final target potential (its c-transform over the final support's point pairs).
 
 A warm start (the deformation loop solves a moved source against the same
 target) reuses the target's pyramid and its cells' variances. Its potentials
