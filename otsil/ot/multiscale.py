@@ -34,7 +34,7 @@ Coarse levels only prepare the finer ones: they stop at ``inner_tol``, or
 once their error stalls (``inner_stall``), leaving a smooth residual that the
 next level removes faster than the coarse one would. For the same reason the
 ε stage just before the final one is skipped when it would be solved on the
-final stage's own grid level (``prepare_final``): the final stage is refined
+final stage's own grid levels (``prepare_final``): the final stage is refined
 from the last coarser level directly at its ε, on a narrower support.
 
 On request (``error_bound``) the result carries ``cost_error_bound``, an
@@ -485,8 +485,10 @@ class _LevelState:
 
 
 def _prepares_last(stage: _Stage, nxt: _Stage) -> bool:
-    """Whether ``stage`` is the one before the schedule's last on the last's grid level."""
-    return nxt.last and stage.level == nxt.t_final
+    """Whether ``stage`` is the one before the schedule's last, on the grid level where the
+    last is solved on both sides (a source that goes on down to finer cells alone starts
+    from the plan solved on that level, which skipping would leave unsolved)."""
+    return nxt.last and stage.level == nxt.t_final == nxt.s_final
 
 
 def _descend(st: _LevelState, stage: _Stage, final: bool, pyr, p: int, truncate: float):
@@ -613,6 +615,31 @@ def solve_multiscale(
             a translation per cell, leaving out the variance term's gradient,
             which would pull a cell's points together (so they are not the
             gradient of the reported cost, nor the returned plan's barycentres).
+        prepare_final : bool
+            Solve the ε-scaling stage just before the final ε when it lies on
+            the grid level of the final stage, source and target (True), or
+            skip it (False, the default): the final stage is then refined
+            from the last coarser level and solved at its ε directly. Such a
+            stage only prepares the final one on the same grid, at the price
+            of its own sweeps on the finest kernel, while the coarser level's
+            potentials, carried down at the final ε, start the final stage
+            about as close to its solution and on a narrower support. A stage
+            that ``relative_blur`` makes final is never skipped, nor one
+            before a final stage whose source goes on down alone
+            (``source_cell`` finer than the target's final cells), which
+            starts from the plan solved on that level.
+        error_bound : bool
+            Also compute ``cost_error_bound``, an upper bound on ``cost − W_p^p``
+            (an extra pass over the final support's point pairs): the reported
+            cost minus the dual value ``Σ a_i φ_i + Σ b_j ψ_j`` of the final
+            target potential ``ψ`` (extended to the target's points by its
+            first-order Taylor expansion in each cell, as in the refinement)
+            and its c-transform ``φ_i = min_j (|x_i − y_j|^p − ψ_j)``. Such a
+            pair is dual feasible, so its value is at most W_p^p (the dual of
+            Eq. 3) whenever each minimum is attained within the final support,
+            which the truncation is built to keep. The cost may also lie
+            below W_p^p, by as much as the target marginal's ``error`` allows;
+            that side is not bounded.
 
     Returns
     -------

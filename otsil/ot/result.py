@@ -76,8 +76,10 @@ class TransportResult:
         An upper bound on ``cost − W_p^p`` where the solver has one (pixel^p):
         0 for exact solves; for ``"w1-multiscale"`` the binning error of node
         pairs kept coarser than a pixel (``Σ w (r_I + r_J)``, r the nodes' mean
-        radius; it does not cover the restriction of the candidate edges). None
-        for the entropic solvers.
+        radius; it does not cover the restriction of the candidate edges); for
+        ``"multiscale"`` with ``error_bound=True`` the cost minus a dual feasible
+        value (see :func:`otsil.ot.multiscale.solve_multiscale`). None otherwise
+        (the dense entropic solver, multiscale by default).
     entropic_cost : float or None
         The entropic value ``OT_ε = ⟨P, C⟩ + ε KL(P | a ⊗ b)`` (Eq. 5) of the
         returned plan, whose derivative in the source positions is
