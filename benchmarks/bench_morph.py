@@ -126,7 +126,10 @@ def replay_rows(iters: int, options: dict, strategies: list[str], rounds: int = 
         f"the current defaults (A) and with `{json.dumps(options)}` (B), interleaved in one "
         "process, the target's pyramid warm as in the loop; median CPU seconds "
         "(`time.process_time`). *bound*: A's `cost_error_bound` (an upper bound on "
-        "cost − W2²; B's in brackets).",
+        "cost − W2²; B's in brackets; 0 where the cost lies below the dual value, which the "
+        "target marginal's error allows). *within*: |A − B| at most the larger bound or the "
+        "marginal tolerance's share of the cost (`tol` · cost, tol = 1e-2: a heuristic "
+        "allowance, not a bound).",
         "",
         "| strategy | iteration | samples | CPU s A | CPU s B | A / B | cost A | cost B "
         "| cost A − B | bound A (B) | within |",
@@ -162,7 +165,7 @@ def replay_rows(iters: int, options: dict, strategies: list[str], rounds: int = 
             tot["A"].append(ca)
             tot["B"].append(cb)
             diff = ra.cost - rb.cost
-            ok = abs(diff) <= max(ra.cost_error_bound, rb.cost_error_bound)
+            ok = abs(diff) <= max(ra.cost_error_bound, rb.cost_error_bound, 1e-2 * ra.cost)
             body.append(
                 f"| {strategy} | {k} | {smp.n} | {ca:.3f} | {cb:.3f} | {ca / cb:.2f} | "
                 f"{ra.cost:.2f} | {rb.cost:.2f} | {diff:+.3f} | {ra.cost_error_bound:.2f} "

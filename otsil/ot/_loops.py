@@ -3,8 +3,8 @@
 Most are the refinement's; :func:`inverse`, :func:`column_error` and
 :func:`relaxed_columns` are the vector operations of a sparse Sinkhorn sweep
 (:class:`otsil.ot.sinkhorn.SparseKernel`), one pass each instead of several
-numpy temporaries: with a few kernel pairs per column they cost about half as
-much as the sweep's two sparse mat-vecs.
+numpy temporaries, which weigh on a sweep when the kernel has few pairs per
+column (timings in ``benchmarks/RESULTS.md``).
 
 Carrying a truncated kernel one grid level down touches every candidate pair
 a few times: its cost, its kernel value, its row and column sums and maxima,
