@@ -28,7 +28,6 @@ from scipy import ndimage as ndi
 
 from otsil.camera import Camera
 from otsil.mesh import Mesh
-from otsil.strategies import Pixels
 
 __all__ = ["boundary_velocity", "render_factor"]
 
@@ -89,11 +88,16 @@ def boundary_velocity(
         Excess and deficit pixels, and the union of rendered and target
         pixels, at the rendering resolution (their ratio is 1 − IoU there).
     """
+    from otsil.raster import rasterize_screen, screen_input
+
     k = render_factor(camera, resolution)
-    pix = Pixels(resolution=(camera.width // k, camera.height // k), average="all")
-    frags = pix._fragments(mesh, camera)
-    h, w = frags.shape
-    rendered = frags.sample_of_pixel.reshape(h, w) >= 0
+    render_cam = (
+        camera if k == 1 else camera.with_resolution((camera.width // k, camera.height // k))
+    )
+    uv, z, shape, perspective = screen_input(mesh, render_cam)
+    raster = rasterize_screen(uv, z, mesh.faces, shape, perspective=perspective, fragments=True)
+    h, w = shape
+    rendered = raster.mask
     target = _pool(np.asarray(mask, dtype=bool), k)
     excess, deficit = rendered & ~target, target & ~rendered
     u = np.zeros((h, w, 2))
@@ -112,8 +116,50 @@ def boundary_velocity(
         yy, xx = np.nonzero(rendered & (dist <= grow))
         u[yy, xx, 0] += ix[yy, xx] - xx
         u[yy, xx, 1] += iy[yy, xx] - yy
-    # samples are the rendered pixels in row-major order; vectors in the camera's pixels
-    vec = u.reshape(-1, 2)[rendered.ravel()] * frags.scale
-    lift = Pixels._lift(mesh, frags, "all")
-    velocity = np.asarray(lift @ vec.ravel()).reshape(-1, 3)
+    velocity = _face_mean_lift(mesh, camera, render_cam, raster.fragments, rendered, u * k)
     return velocity, int(excess.sum()), int(deficit.sum()), int((rendered | target).sum())
+
+
+def _face_mean_lift(
+    mesh: Mesh, camera: Camera, render_cam: Camera, frags, rendered: np.ndarray, u: np.ndarray
+) -> np.ndarray:
+    """Eq. 10 with face means (``Pixels(average="all")``'s lift) of the pixel vectors ``u``.
+
+    Each face takes the mean of the backprojected vectors of the rendered pixel
+    centres it covers, each vertex the mean over its adjacent faces that cover
+    any, as :meth:`otsil.strategies.Pixels._lift` does; only the fragments of
+    pixels with a nonzero vector are backprojected (the others add zero to
+    their face's sum and count only in its mean's denominator), which is most
+    of them once the outlines are close.
+
+    ``frags`` are the fragments of ``render_cam`` (a rescale of ``camera``),
+    ``u`` (H, W, 2) is in ``camera``'s pixels; the result is (V, 3).
+    """
+    from otsil.camera import DEFAULT_LIFT, backprojection_matrices
+
+    n_v, n_f = mesh.n_vertices, mesh.n_faces
+    on = rendered.ravel()[frags.pixel]  # fragments under a silhouette pixel centre
+    pixel, face, depth = frags.pixel[on], frags.face[on], frags.depth[on]
+    count = np.bincount(face, minlength=n_f)  # the faces' means divide by all their pixels
+    n_cov = np.bincount(mesh.faces[count > 0].ravel(), minlength=n_v)
+    vec = u.reshape(-1, 2)[pixel]
+    moving = np.any(vec != 0, axis=1)
+    if not moving.any():
+        return np.zeros((n_v, 3))
+    pixel, face, depth, vec = pixel[moving], face[moving], depth[moving], vec[moving]
+    w = render_cam.width
+    centre = np.column_stack([pixel % w + 0.5, pixel // w + 0.5])
+    points = render_cam.unproject(centre, depth)
+    blocks = backprojection_matrices(camera.jacobian(points), DEFAULT_LIFT)
+    world = np.einsum("kij,kj->ki", blocks, vec) / count[face][:, None]
+    per_face = np.column_stack(
+        [np.bincount(face, weights=world[:, i], minlength=n_f) for i in range(3)]
+    )
+    corners = mesh.faces.ravel()
+    per_vertex = np.column_stack(
+        [
+            np.bincount(corners, weights=np.repeat(per_face[:, i], 3), minlength=n_v)
+            for i in range(3)
+        ]
+    )
+    return per_vertex / np.maximum(n_cov, 1)[:, None]

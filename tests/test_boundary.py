@@ -120,3 +120,30 @@ def test_yield_to_removes_only_the_opposing_component():
     assert np.abs(dot[~same]).max() < 1e-12  # exactly the along-p part was removed
     with pytest.raises(ValueError, match="shape"):
         yield_to(v, p[:5])
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_the_moving_pixels_lift_is_the_pixel_strategys_face_mean_lift(k):
+    # an independent computation: Pixels(average="all") lifts every fragment's vector
+    from otsil.boundary import _face_mean_lift
+    from otsil.raster import rasterize_screen, screen_input
+    from otsil.strategies import Pixels
+
+    rng = np.random.default_rng(5)
+    mesh = shapes.sphere(3)
+    mesh = mesh.with_vertices(
+        mesh.vertices * [1.0, 0.6, 0.8] + 0.02 * rng.normal(size=(mesh.n_vertices, 3))
+    )
+    cam = Camera.default((96, 64))
+    render_cam = cam if k == 1 else cam.with_resolution((96 // k, 64 // k))
+    uv, z, shape, persp = screen_input(mesh, render_cam)
+    raster = rasterize_screen(uv, z, mesh.faces, shape, perspective=persp, fragments=True)
+    u = rng.normal(size=(*shape, 2))
+    u[rng.random(shape) < 0.7] = 0.0  # most pixels still
+    got = _face_mean_lift(mesh, cam, render_cam, raster.fragments, raster.mask, u)
+    pix = Pixels(resolution=(96 // k, 64 // k), average="all")
+    frags = pix._fragments(mesh, cam)
+    vec = u.reshape(-1, 2)[raster.mask.ravel()]
+    want = np.asarray(Pixels._lift(mesh, frags, "all") @ vec.ravel()).reshape(-1, 3)
+    assert np.abs(want).max() > 1e-2
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
