@@ -236,7 +236,9 @@ def _split(V, T, P, F, twin, out, val, alive_f, nv, nf, split):
                 or _dist(V, a, d) > length
                 or _dist(V, d, b) > length
             ):
-                changed = True  # still to split, once its neighbours are
+                # its turn comes once a longer neighbour is split: a later pass, if this
+                # one splits anything (a pass that splits nothing is a fixed point, and
+                # an edge blocked by a neighbour under its own bound stays as it is)
                 h += 1
                 continue
             if nv + 1 > cap_v or nf + 2 > cap_f:
