@@ -29,7 +29,7 @@ from scipy import ndimage as ndi
 from otsil.camera import Camera
 from otsil.mesh import Mesh
 
-__all__ = ["boundary_velocity", "render_factor"]
+__all__ = ["boundary_velocity", "render_factor", "mismatch"]
 
 
 def render_factor(camera: Camera, resolution: int) -> int:
@@ -51,6 +51,21 @@ def _pool(mask: np.ndarray, k: int) -> np.ndarray:
         return mask
     h, w = mask.shape
     return mask.reshape(h // k, k, w // k, k).mean(axis=(1, 3)) >= 0.5
+
+
+def mismatch(mesh: Mesh, camera: Camera, mask: np.ndarray, k: int = 1) -> float:
+    """``1 − IoU`` of the mesh's silhouette and ``mask``, both at 1/k of the camera's resolution.
+
+    The target is pooled k×k as :func:`boundary_velocity` pools it; ``k`` must
+    divide both sides of the camera (:func:`render_factor` gives one).
+    """
+    from otsil.raster import rasterize_mask
+
+    cam = camera if k == 1 else camera.with_resolution((camera.width // k, camera.height // k))
+    rendered = rasterize_mask(mesh, cam)
+    target = _pool(np.asarray(mask, dtype=bool), k)
+    union = int((rendered | target).sum())
+    return float((rendered ^ target).sum() / union) if union else 0.0
 
 
 def boundary_velocity(

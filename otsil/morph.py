@@ -653,19 +653,27 @@ def _refiner(refine, strategy, camera: Camera):
 #: the default λ smooths away faster than it carves (measured in docs/results.md, hard targets).
 HYBRID_LAMBDA = 4.0
 
+#: Large Steps' moment decay rates (β₁, β₂) with the hybrid strategy, as for
+#: :data:`HYBRID_LAMBDA`: the step is normalised by the largest running second moment,
+#: and with β₂ = 0.999 that remembers the early, large velocities for hundreds of
+#: iterations, so the last pixels of an outline are fitted ever more slowly; β₂ = 0.99
+#: forgets them within about a hundred (docs/results.md, hard targets).
+HYBRID_BETAS = (0.9, 0.99)
+
 
 def _integrator_options(strategy, integrator, options):
-    """``options``, with λ = :data:`HYBRID_LAMBDA` for the hybrid strategy's named Large Steps.
+    """``options``, with :data:`HYBRID_LAMBDA` and :data:`HYBRID_BETAS` for the hybrid
+    strategy's named Large Steps.
 
     Only when the options give neither ``lambda_`` nor ``alpha`` (an ``lr`` alone
-    keeps the hybrid's λ).
+    keeps the hybrid's λ and betas; given ``betas`` win).
     """
     from otsil.strategies import Hybrid
 
     named = isinstance(integrator, str) and integrator == "largesteps"
     chosen = options is not None and ("lambda_" in options or "alpha" in options)
     if named and isinstance(strategy, Hybrid) and not chosen:
-        return {"lambda_": HYBRID_LAMBDA, **(options or {})}
+        return {"lambda_": HYBRID_LAMBDA, "betas": HYBRID_BETAS, **(options or {})}
     return options
 
 

@@ -43,6 +43,9 @@ class Remesher:
         first step: the start mesh is the user's).
     until : int or None
         No remeshing after this iteration (None: no limit).
+    first : int or None
+        Also remesh after this iteration (before ``every``; None: the first
+        remesh is at ``every``).
     max_faces : int or None
         A face budget (:func:`otsil.remesh.face_budget`): when the image-space
         edge length would make more faces, every edge is lengthened alike. A
@@ -65,11 +68,13 @@ class Remesher:
     every: int = 10
     until: int | None = None
     max_faces: int | None = 25_000
+    first: int | None = None
 
     def __post_init__(self):
         if not (np.isfinite(self.pixels) and self.pixels > 0):
             raise ValueError(f"pixels must be a positive number, got {self.pixels!r}")
-        names = ("reference", "every") + (() if self.max_faces is None else ("max_faces",))
+        names = ("reference", "every")
+        names += tuple(n for n in ("max_faces", "first") if getattr(self, n) is not None)
         for name in names:
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
@@ -82,7 +87,8 @@ class Remesher:
     def __call__(self, record, mesh: Mesh) -> Mesh | None:
         """A remeshed ``mesh`` when ``record.iteration`` is due, else None."""
         it = record.iteration
-        if it == 0 or it % self.every or (self.until is not None and it > self.until):
+        due = it % self.every == 0 or it == self.first
+        if it == 0 or not due or (self.until is not None and it > self.until):
             return None
         from otsil.remesh import face_budget, image_edge_length, remesh
 

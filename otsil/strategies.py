@@ -865,6 +865,19 @@ class Hybrid(Strategy):
         boundary velocity is dropped. Without it, the transport pulling a
         sheet towards under-covered parts (the teeth of a comb) cancels the
         retraction of the notch between them.
+    transport_blur : float
+        The final blur σ of the transport (the auto and multiscale solvers'
+        ``blur``), in pixels of an image 512 pixels wide (scaled with the
+        camera's longer side); 0: the solver's own. The transport places the
+        mass and the boundary term fits the outline, so the transport needs no
+        pixel-fine plan: a coarser blur costs fewer Sinkhorn iterations and
+        smooths the pull into thin parts. A caller's ``blur`` wins.
+    fine_below : float
+        When the camera is finer than ``resolution``, the boundary term renders
+        at the camera's own resolution once the mismatch ``1 − IoU`` measured
+        at ``resolution`` falls below this (0: never), so the last pixels of
+        the outline are fitted at the resolution the IoU is measured at;
+        ``reach`` and ``grow`` keep their size in the camera's pixels.
     """
 
     name: ClassVar[str] = "hybrid"
@@ -879,9 +892,11 @@ class Hybrid(Strategy):
     source_cell: float = 2.0
     relative_blur: float = 0.05
     yield_: bool = True
+    transport_blur: float = 4.0
+    fine_below: float = 0.05
 
     def __post_init__(self):
-        for name in ("gain", "reach", "grow", "fade"):
+        for name in ("gain", "reach", "grow", "fade", "transport_blur", "fine_below"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a non-negative number, got {value!r}")
@@ -898,6 +913,20 @@ class Hybrid(Strategy):
     def sample(self, mesh: Mesh, camera: Camera):
         return self._centroids().sample(mesh, camera)
 
+    def boundary_resolution(self, mesh: Mesh, camera: Camera, mask: np.ndarray) -> tuple[int, int]:
+        """The boundary term's rendering resolution, and its pixels per pixel at ``resolution``.
+
+        ``(self.resolution, 1)``, or ``(max(W, H), k)`` when the camera is k > 1
+        times finer and the mismatch at ``resolution`` is below ``fine_below``
+        (see the class docstring).
+        """
+        from otsil.boundary import mismatch, render_factor
+
+        k = render_factor(camera, self.resolution)
+        if k == 1 or self.fine_below == 0 or mismatch(mesh, camera, mask, k) >= self.fine_below:
+            return self.resolution, 1
+        return max(camera.width, camera.height), k
+
     def velocity(
         self, mesh: Mesh, camera: Camera, target, *, solver: str = "auto", warm_start=None,
         **transport_options,
@@ -906,14 +935,18 @@ class Hybrid(Strategy):
         t = Target.coerce(target)
         if t.mask is None:
             raise ValueError("the hybrid strategy needs a target mask, not (points, masses)")
+        if self.transport_blur and solver in ("auto", "multiscale"):
+            blur = self.transport_blur * max(camera.width, camera.height) / 512
+            transport_options = {"blur": blur, **transport_options}
         est = self._centroids().velocity(
             mesh, camera, t, solver=solver, warm_start=warm_start, **transport_options
         )
-        from otsil.boundary import boundary_velocity  # it builds on Pixels' lift
+        from otsil.boundary import boundary_velocity
 
         t0 = time.perf_counter()
+        resolution, k = self.boundary_resolution(mesh, camera, t.mask)
         v, n_excess, n_deficit, n_union = boundary_velocity(
-            mesh, camera, t.mask, resolution=self.resolution, reach=self.reach, grow=self.grow
+            mesh, camera, t.mask, resolution=resolution, reach=self.reach * k, grow=self.grow * k
         )
         mismatch = (n_excess + n_deficit) / max(n_union, 1)
         weight = 1.0 if self.fade == 0 else min(1.0, mismatch / self.fade)

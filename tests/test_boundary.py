@@ -88,14 +88,14 @@ def test_an_explicit_strategy_keeps_the_faces():
 
 
 def test_the_hybrid_default_runs_large_steps_at_its_own_lambda():
-    from otsil.morph import HYBRID_LAMBDA, _integrator_options
+    from otsil.morph import HYBRID_BETAS, HYBRID_LAMBDA, _integrator_options
     from otsil.strategies import Centroids
 
-    assert _integrator_options(Hybrid(), "largesteps", None) == {"lambda_": HYBRID_LAMBDA}
-    assert _integrator_options(Hybrid(), "largesteps", {"lr": 0.1}) == {
-        "lambda_": HYBRID_LAMBDA,
-        "lr": 0.1,
-    }
+    own = {"lambda_": HYBRID_LAMBDA, "betas": HYBRID_BETAS}
+    assert HYBRID_BETAS != (0.9, 0.999)  # not Large Steps' own default
+    assert _integrator_options(Hybrid(), "largesteps", None) == own
+    assert _integrator_options(Hybrid(), "largesteps", {"lr": 0.1}) == {**own, "lr": 0.1}
+    assert _integrator_options(Hybrid(), "largesteps", {"betas": (0.5, 0.5)})["betas"] == (0.5, 0.5)
     assert _integrator_options(Hybrid(), "largesteps", {"lambda_": 19.0}) == {"lambda_": 19.0}
     assert _integrator_options(Hybrid(), "largesteps", {"alpha": 0.5}) == {"alpha": 0.5}
     assert _integrator_options(Centroids(), "largesteps", None) is None
@@ -147,3 +147,47 @@ def test_the_moving_pixels_lift_is_the_pixel_strategys_face_mean_lift(k):
     want = np.asarray(Pixels._lift(mesh, frags, "all") @ vec.ravel()).reshape(-1, 3)
     assert np.abs(want).max() > 1e-2
     np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
+
+
+def test_mismatch_is_one_minus_the_iou_at_the_pooled_resolution():
+    from otsil.boundary import mismatch
+    from otsil.metrics import iou
+
+    mesh, cam = _slab(), Camera.default(64)
+    mask = rasterize_mask(mesh, cam)
+    assert mismatch(mesh, cam, mask) == 0.0
+    shifted = np.roll(mask, 6, axis=1)
+    assert mismatch(mesh, cam, shifted) == pytest.approx(1 - iou(mask, shifted))
+    coarse = rasterize_mask(mesh, Camera.default(32))
+    pooled = shifted.reshape(32, 2, 32, 2).mean(axis=(1, 3)) >= 0.5
+    assert mismatch(mesh, cam, shifted, 2) == pytest.approx(1 - iou(coarse, pooled))
+
+
+def test_the_boundary_term_renders_at_the_camera_once_close():
+    mesh, cam = _slab(), Camera.default(128)
+    mask = rasterize_mask(mesh, cam)
+    h = Hybrid(resolution=64, fine_below=0.05)
+    assert h.boundary_resolution(mesh, cam, mask) == (128, 2)  # matched: the camera's own
+    far = np.roll(mask, 30, axis=1)
+    assert h.boundary_resolution(mesh, cam, far) == (64, 1)  # far off: the coarse rendering
+    assert Hybrid(resolution=64, fine_below=0.0).boundary_resolution(mesh, cam, mask) == (64, 1)
+    assert Hybrid(resolution=128).boundary_resolution(mesh, cam, mask) == (128, 1)
+
+
+def test_the_hybrid_transport_blur_reaches_the_solver(monkeypatch):
+    import otsil.ot
+
+    seen = []
+    real = otsil.ot.transport
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("blur"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(otsil.ot, "transport", spy)
+    mesh, cam = _slab(), Camera.default(128)
+    mask = np.roll(rasterize_mask(mesh, cam), 8, axis=1)
+    Hybrid(transport_blur=4.0).velocity(mesh, cam, mask)
+    Hybrid(transport_blur=0.0).velocity(mesh, cam, mask)
+    Hybrid(transport_blur=4.0).velocity(mesh, cam, mask, blur=0.5)
+    assert seen == [1.0, None, 0.5]  # 4 px per 512 at 128 px; none; the caller's
