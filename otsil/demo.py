@@ -1,4 +1,4 @@
-"""``otsil demo``: the main job on built-in shapes, offline, in about a minute."""
+"""``otsil demo``: the main job on built-in shapes, offline, in seconds."""
 
 from __future__ import annotations
 
@@ -9,14 +9,18 @@ __all__ = ["run_demo", "DEMO"]
 
 #: The demo's settings: the puppet (body, head, four limbs) into a blob its
 #: arms and legs stick out of, so part of the source starts outside the target.
+#: It stops once the best IoU has not risen by more than ``min_delta`` for
+#: ``patience`` iterations (:class:`otsil.morph.StopRule`), at most ``iterations``.
 DEMO = dict(
     source="puppet",
     target="blob",
     strategy="hybrid",
     integrator="largesteps",
     iterations=100,
-    resolution=512,
+    resolution=256,
     save=10,
+    patience=10,
+    min_delta=1e-3,
 )
 
 

@@ -72,3 +72,14 @@ def test_remesher_keeps_to_its_face_budget():
 def test_remesher_refuses_bad_parameters(bad):
     with pytest.raises(ValueError):
         Remesher(Camera.default(64), **bad)
+
+
+def test_remesher_first_adds_one_early_remesh():
+    cam = Camera.default(128)
+    r = Remesher(cam, pixels=4.0, reference=128, every=10, first=3)
+    mesh = normalize(shapes.sphere(2))
+    assert r(_rec(2), mesh) is None and r(_rec(4), mesh) is None
+    assert r(_rec(3), mesh) is not None and r(_rec(10), mesh) is not None
+    assert Remesher(cam, every=10)(_rec(3), mesh) is None
+    with pytest.raises(ValueError, match="first"):
+        Remesher(cam, first=0)
