@@ -52,6 +52,14 @@ class Remesher:
         run that does not converge grows its surface (two layers spanning a
         notch stretch), and with a fixed image-space length its faces, and so
         its cost per iteration, would grow with it. None: no budget.
+    finest : int or None
+        Beyond an image of this many pixels (longer side) the edges stop
+        growing with the image: a camera with a longer side S > ``finest``
+        gets edges of ``pixels * finest / reference`` of its own pixels and a
+        budget of ``max_faces * (S / finest)²``, so a finer evaluation gets a
+        finer surface to fit its outline with (None, the default: edges
+        always scale with the image, one budget at every size; why it is off:
+        ``docs/results.md``, hard targets).
 
     Examples
     --------
@@ -69,20 +77,33 @@ class Remesher:
     until: int | None = None
     max_faces: int | None = 25_000
     first: int | None = None
+    finest: int | None = None
 
     def __post_init__(self):
         if not (np.isfinite(self.pixels) and self.pixels > 0):
             raise ValueError(f"pixels must be a positive number, got {self.pixels!r}")
         names = ("reference", "every")
-        names += tuple(n for n in ("max_faces", "first") if getattr(self, n) is not None)
+        optional = ("max_faces", "first", "finest")
+        names += tuple(n for n in optional if getattr(self, n) is not None)
         for name in names:
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
 
+    def _side(self) -> int:
+        side = max(self.camera.width, self.camera.height)
+        return side if self.finest is None else min(side, self.finest)
+
     def edge_pixels(self) -> float:
         """The edge length in the camera's pixels."""
-        return self.pixels * max(self.camera.width, self.camera.height) / self.reference
+        return self.pixels * self._side() / self.reference
+
+    def face_budget(self) -> int | None:
+        """The face budget at this camera (``max_faces``, grown beyond ``finest``)."""
+        if self.max_faces is None:
+            return None
+        side = max(self.camera.width, self.camera.height)
+        return int(round(self.max_faces * (side / self._side()) ** 2))
 
     def __call__(self, record, mesh: Mesh) -> Mesh | None:
         """A remeshed ``mesh`` when ``record.iteration`` is due, else None."""
@@ -93,6 +114,7 @@ class Remesher:
         from otsil.remesh import face_budget, image_edge_length, remesh
 
         length = image_edge_length(mesh, self.camera, self.edge_pixels())
-        if self.max_faces is not None:
-            length = face_budget(mesh, length, self.max_faces)
+        budget = self.face_budget()
+        if budget is not None:
+            length = face_budget(mesh, length, budget)
         return remesh(mesh, length)

@@ -83,3 +83,17 @@ def test_remesher_first_adds_one_early_remesh():
     assert Remesher(cam, every=10)(_rec(3), mesh) is None
     with pytest.raises(ValueError, match="first"):
         Remesher(cam, first=0)
+
+
+def test_remesher_edges_stop_growing_with_the_image_beyond_finest():
+    small = Remesher(Camera.default(512), finest=512)
+    large = Remesher(Camera.default(1024), finest=512)
+    assert small.edge_pixels() == pytest.approx(6.0) and small.face_budget() == 25_000
+    # twice the pixels per side: the same edge in pixels, four times the budget
+    assert large.edge_pixels() == pytest.approx(6.0) and large.face_budget() == 100_000
+    scaled = Remesher(Camera.default(1024))  # the default: edges scale with the image
+    assert scaled.edge_pixels() == pytest.approx(12.0) and scaled.face_budget() == 25_000
+    assert Remesher(Camera.default(256), finest=512).edge_pixels() == pytest.approx(3.0)
+    mesh = normalize(shapes.sphere(3))
+    faces = [r(_rec(10), mesh).n_faces for r in (small, large)]
+    assert faces[1] > 3 * faces[0]  # the finer camera's surface is finer
