@@ -43,7 +43,7 @@ def default_rows(iters: int) -> None:
     Averaged over the whole run, the remeshing steps included, against the old
     default (centroids, no remeshing) on the same problems in the same run.
     """
-    problems = [("sphere", "star"), ("sphere", "quadruped"), ("sphere", "comb"), ("puppet", "blob")]
+    problems = [("sphere", "star"), ("sphere", "quadruped"), ("puppet", "blob")]
     body = [
         "## The default at 512², CPU seconds per iteration (issue 17)",
         "",
@@ -67,39 +67,8 @@ def default_rows(iters: int) -> None:
         body.append(
             f"| {source} → {target} | {a:.3f} | {n} | {ia:.3f} | {b:.3f} | {ib:.3f} | {a / b:.2f} |"
         )
-    body += ["", demo_row()]
     body += ["", f"Load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores."]
     write_section("bench_morph_default", "\n".join(body))
-
-
-def demo_row() -> str:
-    """``otsil demo`` end to end (outputs included) after the compiled kernels are loaded."""
-    import tempfile
-
-    from otsil.demo import DEMO, run_demo
-    from otsil.metrics import coverage_holes
-    from otsil.morph import prepare_target
-    from otsil.ot import warm_up
-
-    warm_up()
-    with tempfile.TemporaryDirectory() as tmp:
-        c0, w0 = time.process_time(), time.perf_counter()
-        run_demo(Path(tmp) / "demo", quiet=True)
-        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-        doc = json.loads((Path(tmp) / "demo" / "history.json").read_text())
-        iou = [r["iou"] for r in doc["history"]]
-        mask, camera = prepare_target(DEMO["target"], None, DEMO["resolution"], True)
-        final = otsil.load_mesh(Path(tmp) / "demo" / "final.obj")
-        holes = coverage_holes(rasterize_mask(final, camera), mask)
-    res = DEMO["resolution"]
-    largest = f"largest {holes[0]} px" if holes.size else "none"
-    return (
-        f"`otsil demo` (puppet → blob, {res}², the default, stall rule: patience "
-        f"{DEMO['patience']}, min_delta {DEMO['min_delta']}) after `otsil.ot.warm_up()`: "
-        f"{wall:.1f} s wall, {cpu:.1f} CPU s end to end (outputs included), {len(iou) - 1} "
-        f"iterations, IoU {iou[0]:.3f} → {iou[-1]:.3f}; uncovered holes farther than 2 px "
-        f"from the outline: {largest}."
-    )
 
 
 def ab_rows(iters: int, options: dict, strategies: list[str], rounds: int = 1) -> None:
