@@ -59,6 +59,9 @@ class Phase:
         Large Steps' step size and smoothing weight (:class:`otsil.LargeSteps`).
     fill : float
         Groove-filling gain of the ``"rim"`` rule (``combine_options["fill"]``).
+    hull : float
+        Gain of the ``"rim"`` rule's visual-hull force (``combine_options["hull"]``,
+        :func:`otsil.multiview.hull_force`; 0: off).
     refine : bool
         Remesh to the image-space edge length before the phase starts.
     remesh_every : int or None
@@ -75,6 +78,7 @@ class Phase:
     lr: float = 0.3
     lambda_: float = 19.0
     fill: float = 1.0
+    hull: float = 0.0
     refine: bool = False
     remesh_every: int | None = None
     share: float = 1.0
@@ -104,12 +108,20 @@ class CarvingSchedule:
     patience, min_delta : int, float
         A phase's pass (not the last phase's) ends when the mean IoU has not
         risen by more than ``min_delta`` for ``patience`` iterations.
+    untangle : bool
+        At every remeshing, check the mesh for parts turned inside out or
+        crossing (:func:`otsil.untangle.tangled`, on a grid of the refined
+        edge length) and, if so, rebuild it as the outline of the region it
+        encloses (:func:`otsil.untangle.rebuild`, cells of half that length)
+        before remeshing.
     """
 
     phases: tuple[Phase, ...] = DEFAULT_PHASES
     edge_pixels: float = 3.0
     patience: int = 12
     min_delta: float = 1e-3
+    untangle: bool = False
+    clip: bool = False
 
     def __post_init__(self):
         if not self.phases:
@@ -132,7 +144,7 @@ class CarvingSchedule:
 class ContourTransport:
     """A velocity estimator for one view: faded transport plus the contour force.
 
-    ``min(1, (1 − IoU) / fade) · transport + gain · force``, with the transport
+    ``min(1, (1 − IoU) / fade) · transport + gain · force + grow · growth``, with the transport
     that of the centroid strategy (:class:`otsil.strategies.Centroids`, masses
     ``weights``), the force :func:`otsil.multiview.contour_force` of the view's
     target (``reach`` pixels at most) and the IoU the view's own at the
@@ -152,6 +164,9 @@ class ContourTransport:
         0: the transport always at full weight.
     weights : {"area", "uniform"}
         The centroids' masses.
+    grow : float
+        Weight of :func:`otsil.multiview.growth_force` (0: off), which pulls the
+        outline along a missing part's whole length.
     """
 
     name: ClassVar[str] = "contour"
@@ -160,9 +175,10 @@ class ContourTransport:
     reach: float = 8.0
     fade: float = 0.2
     weights: str = "area"
+    grow: float = 0.0
 
     def __post_init__(self):
-        for name in ("gain", "reach", "fade"):
+        for name in ("gain", "reach", "fade", "grow"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a non-negative number, got {value!r}")
@@ -174,7 +190,7 @@ class ContourTransport:
         """The estimate of :class:`otsil.strategies.Centroids` with the force added."""
         from otsil.estimator import Target, VelocityEstimate
         from otsil.metrics import iou
-        from otsil.multiview import contour_force, signed_distance
+        from otsil.multiview import contour_force, growth_force, signed_distance
         from otsil.raster import rasterize_mask
         from otsil.strategies import Centroids
 
@@ -188,25 +204,90 @@ class ContourTransport:
         rendered = rasterize_mask(mesh, camera)
         weight = 1.0 if self.fade == 0 else min(1.0, (1.0 - iou(rendered, t.mask)) / self.fade)
         force = contour_force(mesh, camera, signed_distance(t.mask), self.reach, rendered=rendered)
+        velocity = weight * est.velocity + self.gain * force
+        if self.grow:
+            velocity = velocity + self.grow * growth_force(
+                mesh, camera, t.mask, self.reach, rendered=rendered
+            )
         seconds = dict(est.seconds)
         seconds["lift"] = seconds.get("lift", 0.0) + time.perf_counter() - t0
         return VelocityEstimate(
-            weight * est.velocity + self.gain * force, est.cost, est.n_samples, est.n_targets,
+            velocity, est.cost, est.n_samples, est.n_targets,
             seconds, est.transport, est.samples, est.warm_start,
         )  # fmt: skip
 
 
-def refine_for_views(mesh: Mesh, cameras: Sequence, edge_pixels: float) -> Mesh:
+def refine_for_views(
+    mesh: Mesh, cameras: Sequence, edge_pixels: float, *, untangle: bool = False, clip_to=None,
+    cell: float = 1.0,
+) -> Mesh:
     """``mesh`` remeshed isotropically so its edges project to about ``edge_pixels`` pixels.
 
     The per-vertex target is the smallest over the cameras of
     :func:`otsil.remesh.image_edge_length`: the view that sees a part largest
-    sets its resolution.
+    sets its resolution. ``untangle``: first rebuild a mesh that
+    :func:`otsil.untangle.tangled` finds turned inside out or crossing
+    (grid cells of the median target length) as :func:`otsil.untangle.rebuild`
+    (cells of half of it). ``clip_to``: (camera, mask) pairs; the mesh is
+    always rebuilt, as the outline of the region it encloses that lies inside
+    their visual hull (:func:`hull_occupancy`), on cells of ``cell`` times
+    the median target length. A rebuilt surface the remesher refuses (marching cubes can leave a
+    non-manifold edge where two cells touch along an edge only) is dropped
+    and the mesh remeshed as it was.
     """
     from otsil.remesh import image_edge_length, remesh
 
-    lengths = np.min([image_edge_length(mesh, c, edge_pixels) for c in cameras], axis=0)
-    return remesh(mesh, lengths)
+    def lengths(m):
+        return np.min([image_edge_length(m, c, edge_pixels) for c in cameras], axis=0)
+
+    target = lengths(mesh)
+    if untangle or clip_to is not None:
+        from otsil.untangle import rebuild, tangled
+
+        step = cell * float(np.median(target))
+        new = None
+        if clip_to is not None:
+            new = rebuild(mesh, step, occupancy=lambda p: hull_occupancy(clip_to, p, step))
+        elif tangled(mesh, step):
+            new = rebuild(mesh, step / 2)
+        if new is not None:
+            try:
+                return remesh(new, lengths(new))
+            except ValueError:  # marching cubes' rare non-manifold edge: keep the mesh as it was
+                pass
+    return remesh(mesh, target)
+
+
+def hull_occupancy(views: Sequence, points: np.ndarray, step: float) -> np.ndarray:
+    """How far inside the views' visual hull each point (N, 3) lies, as a value in [0, 1].
+
+    ``clip(½ + d / step, 0, 1)`` with d the smallest over the views of the
+    target mask's :func:`otsil.multiview.signed_distance` at the point's
+    projection (bilinear), turned into world units at the point's depth
+    (``Z / f`` per pixel): ½ on the hull's outline, rising to 1 within half
+    a ``step`` inside it and falling to 0 within half a step outside. A point
+    projecting outside a view's image is outside.
+    """
+    from scipy.ndimage import map_coordinates
+
+    from otsil.multiview import signed_distance
+
+    d = np.full(len(points), np.inf)
+    for camera, mask in views:
+        uv, _ = camera.project(points)
+        rows, cols = uv[:, 1] - 0.5, uv[:, 0] - 0.5
+        sdf = signed_distance(mask)
+        if not np.isfinite(sdf).all():  # an empty mask carves everything, a full one nothing
+            d = np.minimum(d, sdf.flat[0])
+            continue
+        seen = np.isfinite(uv).all(axis=1) & (rows >= 0) & (rows <= camera.height - 1)
+        seen &= (cols >= 0) & (cols <= camera.width - 1)
+        px = np.full(len(points), -np.inf)
+        px[seen] = map_coordinates(sdf, [rows[seen], cols[seen]], order=1)
+        per_pixel = (1.0 / camera.focal if camera.orthographic
+                     else camera.to_camera(points)[:, 2] / camera.focal)  # fmt: skip
+        d = np.minimum(d, px * per_pixel)
+    return np.clip(0.5 + d / step, 0.0, 1.0)
 
 
 def carve_views(
@@ -264,7 +345,8 @@ def carve_views(
         if done >= end and result is not None:
             break
         if phase.refine and done > 0:
-            mesh = refine_for_views(mesh, cams, schedule.edge_pixels)
+            mesh = refine_for_views(mesh, cams, schedule.edge_pixels, untangle=schedule.untangle,
+                                    clip_to=tuple(views) if schedule.clip else None)
             faces[done + 1] = mesh.faces
         result = _run_phase(mesh, views, phase, end - done, done, last, schedule, keep,
                             snapshots, callback, target_iou, patience, min_delta, solver,
@@ -277,6 +359,12 @@ def carve_views(
         startup += result.startup
         if stopped not in ("iterations", "stalled") or done >= iterations:
             break  # reached the target, stopped by the caller, diverged or failed
+    if schedule.clip and stopped in ("iterations", "stalled", "target_iou", "callback"):
+        # the last projection on a finer grid: it is the result
+        mesh = refine_for_views(mesh, cams, schedule.edge_pixels, clip_to=tuple(views), cell=0.5)
+        scores = _view_ious(mesh, views)
+        history[-1] = replace(history[-1], iou=float(np.mean(scores)), view_iou=scores)
+        faces[history[-1].iteration] = mesh.faces
     snapshots[history[-1].iteration] = mesh.vertices
     first = result.views[0]
     return MorphResult(
@@ -306,10 +394,18 @@ def _run_phase(mesh, views, phase, budget, offset, last, schedule, keep, snapsho
         min_delta=min_delta if last else schedule.min_delta,
         save=None, callback=hook, solver=solver, transport_options=transport_options,
         progress=progress, combine=combine,
-        combine_options={"fill": phase.fill, **(combine_options or {})},
-        refine=_ViewRemesher(tuple(c for c, _ in views), schedule.edge_pixels, phase.remesh_every)
+        combine_options={"fill": phase.fill, "hull": phase.hull, **(combine_options or {})},
+        refine=_ViewRemesher(tuple(c for c, _ in views), schedule.edge_pixels, phase.remesh_every,
+                             schedule.untangle, tuple(views) if schedule.clip else None)
         if phase.remesh_every else None,
     )  # fmt: skip
+
+
+def _view_ious(mesh: Mesh, views) -> tuple[float, ...]:
+    from otsil.metrics import iou
+    from otsil.raster import rasterize_mask
+
+    return tuple(float(iou(rasterize_mask(mesh, c), m)) for c, m in views)
 
 
 #: Estimators of this module a :class:`Phase` may name besides :data:`otsil.STRATEGIES`.
@@ -323,9 +419,12 @@ class _ViewRemesher:
     cameras: tuple
     edge_pixels: float
     every: int
+    untangle: bool = False
+    clip_to: tuple | None = None
 
     def __call__(self, record, mesh: Mesh) -> Mesh | None:
         it = record.iteration
         if it == 0 or it % self.every:
             return None
-        return refine_for_views(mesh, self.cameras, self.edge_pixels)
+        return refine_for_views(mesh, self.cameras, self.edge_pixels, untangle=self.untangle,
+                                clip_to=self.clip_to)  # fmt: skip

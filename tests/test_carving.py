@@ -12,12 +12,13 @@ from otsil.carving import (
     ContourTransport,
     Phase,
     carve_views,
+    hull_occupancy,
     refine_for_views,
 )
 from otsil.mesh import Mesh, normalize
 from otsil.metrics import iou
 from otsil.morph import morph
-from otsil.multiview import contour_force, ring_cameras, signed_distance
+from otsil.multiview import contour_force, hull_force, ring_cameras, signed_distance
 from otsil.quality import signed_volume
 from otsil.raster import rasterize
 from otsil.strategies import Centroids
@@ -147,3 +148,54 @@ def test_contour_transport_is_faded_centroids_plus_the_force():
         np.testing.assert_allclose(v, weight * transport + gain * force, atol=1e-9)
     with pytest.raises(ValueError, match="mask"):
         ContourTransport().velocity(mesh, cam, (np.zeros((1, 2)), np.ones(1)))
+
+
+def test_hull_occupancy_is_one_half_on_the_hull_outline():
+    # independent reference: an orthographic view of a disk of radius 0.5 (in world units)
+    # carves the infinite cylinder x² + y² < 0.5², whatever the depth
+    cam = Camera.look_at((0, 0, 3), resolution=128, orthographic=True, extent=2.0)
+    disk = rasterize(Mesh(shapes.sphere(5).vertices * 0.5, shapes.sphere(5).faces), cam).mask
+    step = 0.05
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-0.9, 0.9, (400, 3))
+    occ = hull_occupancy([(cam, disk)], p, step)
+    r = np.linalg.norm(p[:, :2], axis=1)
+    assert np.all(occ[r < 0.5 - step] > 0.9) and np.all(occ[r > 0.5 + step] < 0.1)
+    near = np.abs(r - 0.5) < 0.01  # within a pixel (2/128) of the outline
+    assert near.any() and np.all(np.abs(occ[near] - 0.5) < 0.35)
+    # a second view that sees nothing carves everything
+    empty = np.zeros_like(disk)
+    assert np.all(hull_occupancy([(cam, disk), (cam, empty)], p, step) == 0.0)
+
+
+@pytest.mark.parametrize("inside_out", [False, True])
+def test_hull_force_pushes_exactly_the_vertices_outside_the_mask_inwards(inside_out):
+    cam = Camera.look_at((0, 0, 3), resolution=128, orthographic=True, extent=2.0)
+    sphere = shapes.sphere(3)
+    faces = sphere.faces[:, ::-1] if inside_out else sphere.faces  # direction from the image
+    mesh = Mesh(sphere.vertices * 0.8, faces)
+    mask = rasterize(Mesh(sphere.vertices * 0.5, sphere.faces), cam).mask
+    f = hull_force(mesh, cam, mask)
+    r = np.linalg.norm(mesh.vertices[:, :2], axis=1)
+    moving = np.linalg.norm(f, axis=1) > 1e-12
+    assert np.all(moving[r > 0.5 + 0.02]) and not np.any(moving[r < 0.5 - 0.02])
+    radial = np.einsum("ij,ij->i", f[:, :2], mesh.vertices[:, :2]) / np.maximum(r, 1e-12)
+    assert np.all(radial[moving] < 0)
+    np.testing.assert_allclose(f[:, 2], 0.0, atol=1e-12)  # perpendicular to the ray
+    # by the distance to the outline, clipped to the reach (pixels: 64 per world unit)
+    far = r > 0.5 + 9 / 64
+    np.testing.assert_allclose(np.linalg.norm(f[far], axis=1), 8 / 64, rtol=0.05)
+
+
+def test_clipping_keeps_the_result_inside_the_visual_hull():
+    truth, views, test = _puppet_views(4, 64)
+    sched = CarvingSchedule(clip=True)
+    r = carve_views(normalize(shapes.sphere(2)), views, 20, schedule=sched)
+    plain = carve_views(normalize(shapes.sphere(2)), views, 20, schedule=CarvingSchedule())
+    step = 0.5 * 2 * 3.5 * np.tan(np.radians(20)) / 64  # half a pixel at the views' centre
+    assert np.all(hull_occupancy(views, r.mesh.vertices, step) > 0.02)
+    assert np.mean(hull_occupancy(views, plain.mesh.vertices, step) == 0.0) > 0.05
+    # the last record scores the projected mesh
+    for (c, mask), score in zip(views, r.history[-1].view_iou, strict=True):
+        assert score == pytest.approx(iou(rasterize(r.mesh, c).mask, mask))
+    assert r.history[-1].iou > plain.history[-1].iou

@@ -1,0 +1,136 @@
+"""Catch a surface that has turned inside out or crossed itself, and rebuild it.
+
+A morph moves vertices independently of the faces between them, so two
+layers of a flattening surface can pass through each other and a part of it
+can turn inside out. Both show in the generalized winding number w of the
+surface (Jacobson et al. 2013): at a point of space it is the signed number
+of times the surface wraps around the point, 1 inside and 0 outside a closed,
+embedded, outward-oriented surface, and −1 in a pocket turned inside out
+or 2 where two layers overlap. :func:`enclosed_volume` measures the region
+the surface encloses whatever its orientation (``|w| > 1/2``);
+:func:`tangled` compares it with the signed volume (the integral of w),
+which the two defects lower; :func:`rebuild` replaces the mesh by the
+outline of that region (its largest connected part, marching cubes at the
+½ level of ``|w|``). The result is closed, embedded and outward-oriented,
+but it is a new mesh (the vertices do not correspond to the old ones) and
+its genus is that of the region.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from otsil.mesh import Mesh
+
+__all__ = ["WindingGrid", "winding_grid", "enclosed_volume", "tangled", "rebuild"]
+
+
+@dataclass(frozen=True, eq=False)
+class WindingGrid:
+    """The winding number of a surface sampled on a regular grid.
+
+    Attributes
+    ----------
+    values : ndarray (X, Y, Z)
+        w at the cell centres ``origin + step · (index + ½)``.
+    origin : ndarray (3,)
+    step : float
+        Cell size in world units.
+    """
+
+    values: np.ndarray
+    origin: np.ndarray
+    step: float
+
+    @property
+    def cell_volume(self) -> float:
+        return self.step**3
+
+
+def winding_grid(mesh: Mesh, step: float, margin: int = 2) -> WindingGrid:
+    """The generalized winding number of ``mesh`` at the centres of a grid of cell size ``step``.
+
+    The grid covers the mesh's bounding box and ``margin`` cells more on
+    every side; libigl's fast winding number (a tree of dipole expansions)
+    evaluates it.
+    """
+    import igl
+
+    if not (np.isfinite(step) and step > 0):
+        raise ValueError(f"step must be a positive number, got {step!r}")
+    lo = mesh.vertices.min(axis=0) - margin * step
+    shape = np.ceil((mesh.vertices.max(axis=0) + margin * step - lo) / step).astype(int)
+    axes = [lo[k] + step * (np.arange(shape[k]) + 0.5) for k in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    w = igl.fast_winding_number(
+        np.ascontiguousarray(mesh.vertices, dtype=np.float64),
+        np.ascontiguousarray(mesh.faces, dtype=np.int64), grid,
+    )  # fmt: skip
+    return WindingGrid(w.reshape(tuple(shape)), lo, float(step))
+
+
+def enclosed_volume(grid: WindingGrid) -> float:
+    """Volume of the region the surface encloses, whatever its orientation: ``|w| > ½``."""
+    return float(np.count_nonzero(np.abs(grid.values) > 0.5)) * grid.cell_volume
+
+
+def tangled(mesh: Mesh, step: float, tolerance: float = 0.05) -> bool:
+    """Whether ``mesh`` is turned inside out or crosses itself somewhere.
+
+    True when its signed volume (:func:`otsil.quality.signed_volume`, the
+    integral of the winding number) falls short of :func:`enclosed_volume` on
+    a grid of cell size ``step`` by more than ``tolerance`` of it: an
+    inverted pocket counts negatively in the first and positively in the
+    second, and a region wrapped twice counts twice in the first and once in
+    the second, which lowers the ratio too (the first's excess is paid by an
+    inverted fold around the overlap). A clean surface has a ratio of 1 up
+    to the grid's resolution of its outline.
+    """
+    from otsil.quality import signed_volume
+
+    enclosed = enclosed_volume(winding_grid(mesh, step))
+    return bool(signed_volume(mesh.vertices, mesh.faces) < (1 - tolerance) * enclosed)
+
+
+def rebuild(mesh: Mesh, step: float, occupancy=None) -> Mesh:
+    """The outline of the region ``mesh`` encloses (``|w| > ½``, its largest connected part).
+
+    Marching cubes (scikit-image) at the ½ level of ``min(|w|, 1)`` on a grid
+    of cell size ``step`` (:func:`winding_grid`), faces wound outwards.
+    A surface pushed through itself can enclose separate regions wrapped
+    either way (w = 1 and w = −1 with empty space between): the largest is
+    kept, as any smaller debris. Remesh
+    the result to the edge length the run needs (marching cubes' triangles
+    are uneven). ``occupancy``: a function of points (N, 3) returning values
+    in [0, 1] (N,), above ½ in the space the region may occupy (e.g. the
+    inside of a visual hull) and varying across its boundary over about a
+    cell, so the outline is placed between cells; the level set is then that
+    of ``min(|w|, 1, occupancy)``, and its largest connected part is kept.
+
+    Raises
+    ------
+    ValueError
+        If the mesh encloses no cell of the grid (make ``step`` smaller).
+    """
+    from scipy.ndimage import label
+    from skimage.measure import marching_cubes
+
+    grid = winding_grid(mesh, step)
+    field = np.minimum(np.abs(grid.values), 1.0)
+    if occupancy is not None:
+        # only cells already above the level can cross it (elsewhere min() stays below ½)
+        cells = np.flatnonzero(field > 0.5)
+        index = np.column_stack(np.unravel_index(cells, field.shape))
+        field.flat[cells] = np.minimum(field.flat[cells], occupancy(grid.origin + step * (index + 0.5)))
+    parts, n = label(field > 0.5)
+    if n == 0:
+        raise ValueError(f"the mesh encloses no grid cell of size {step:g}; use a smaller step")
+    sizes = np.bincount(parts.ravel())[1:]
+    # the other parts dropped: their cells put below the level
+    field[(parts > 0) & (parts != 1 + int(np.argmax(sizes)))] = 0.0
+    verts, faces, _, _ = marching_cubes(np.pad(field, 1), level=0.5)
+    verts = grid.origin + grid.step * (verts - 1 + 0.5)
+    # marching_cubes winds faces for increasing values: flip so normals point out of the region
+    return Mesh(verts, np.ascontiguousarray(faces[:, ::-1], dtype=np.int64))
