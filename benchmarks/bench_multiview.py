@@ -3,8 +3,9 @@
 For each model a sphere (``otsil morph sphere``'s source, normalised) is
 morphed into 8 calibrated ring views at 256² (elevation 10°) for at most 150
 iterations by :func:`otsil.morph` with every default (the phases of
-:mod:`otsil.carving`: find the shape, pull the outlines onto the targets with
-remeshing, carve) and, in the same process unless ``--no-old``, by the old
+:mod:`otsil.carving`: find the shape, pull the outlines onto the targets and
+along the parts they miss with remeshing, carve; every remeshing and the end
+clipped to the visual hull) and, in the same process unless ``--no-old``, by the old
 default (centroids, Large Steps λ 19 and lr 0.3 throughout, which
 ``strategy_options={"weights": "uniform"}`` keeps). Both are scored on 6
 held-out views (25° elevation, azimuths 15°, 75°, …, none a training view) by
@@ -12,7 +13,9 @@ the mean IoU against the true model's silhouettes; the anchor is the visual
 hull of the same 8 masks (``otsil.visual_hull``, 192³ voxels). Each morph's
 mesh gets the structural measures of :mod:`otsil.quality` (self-intersecting
 face pairs, faces below a tenth of the median area, the 10th percentile of the
-minimum angle) and its signed volume over the truth's. CPU seconds are
+minimum angle), its signed volume over the truth's and whether it is
+tangled (:func:`otsil.untangle.tangled`: turned inside out or crossing itself
+somewhere). CPU seconds are
 ``time.process_time`` of this process (all threads); the machine is shared,
 so compare the two rows of a model, not the seconds across runs.
 
@@ -69,6 +72,7 @@ def _structure(mesh, truth) -> dict:
     out in places encloses less, or negative, volume.
     """
     from otsil.quality import count_self_intersections, min_angles, signed_volume, small_face_share
+    from otsil.untangle import tangled
 
     return {
         "self_intersections": count_self_intersections(mesh),
@@ -76,6 +80,8 @@ def _structure(mesh, truth) -> dict:
         "min_angle_p10": float(np.percentile(min_angles(mesh), 10)),
         "volume": signed_volume(mesh.vertices, mesh.faces)
         / signed_volume(truth.vertices, truth.faces),
+        # on a grid of cells about 1.5 px at 256² (half the refined edge length)
+        "tangled": tangled(mesh, 0.0135),
     }
 
 
@@ -101,7 +107,7 @@ def bench(model: str, iters: int, old: bool = True):
     rows.append({"method": "visual hull", "held_out_iou": held_out_iou(hull, truth, test),
                  "cpu_s": time.process_time() - c})  # fmt: skip
     print(model, rows[-1], flush=True)
-    row, meshes["default"] = _run("default (find, contour, carve)", truth, views, test,
+    row, meshes["default"] = _run("default (find, grow, carve; clipped)", truth, views, test,
                                   iterations=iters)  # fmt: skip
     rows.append(row)
     print(model, row, flush=True)
@@ -118,15 +124,15 @@ def table(results, iters) -> str:
     lines = [
         "| model | method | held-out IoU | hull − 0.02 met | train IoU | iterations | vertices "
         "| CPU s / it | wall s / it | self-int. pairs | faces < 10% median | min angle p10 "
-        "| volume / truth's | remeshes | stopped |",
-        "|---|---|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| volume / truth's | tangled | remeshes | stopped |",
+        "|---|---|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:-:|---:|---|",
     ]
     for model, rows in results.items():
         hull = rows[0]["held_out_iou"]
         for r in rows:
             if r["method"] == "visual hull":
                 lines.append(f"| {model} | visual hull (192³) | {hull:.3f} | | | | | "
-                             f"({r['cpu_s']:.1f} CPU s) | | | | | | | |")  # fmt: skip
+                             f"({r['cpu_s']:.1f} CPU s) | | | | | | | | |")  # fmt: skip
                 continue
             ok = "✓" if r["held_out_iou"] >= max(0.93, hull - 0.02) else "✗"
             lines.append(
@@ -134,7 +140,8 @@ def table(results, iters) -> str:
                 f"{r['train_iou']:.3f} | {r['iterations']} | {r['vertices']} | "
                 f"{r['cpu_s_per_it']:.2f} | {r['wall_s_per_it']:.2f} | "
                 f"{r['self_intersections']} | {100 * r['small_faces']:.1f}% | "
-                f"{r['min_angle_p10']:.1f}° | {r['volume']:.3f} | {len(r['remeshed_at'])} | "
+                f"{r['min_angle_p10']:.1f}° | {r['volume']:.3f} | "
+                f"{'yes' if r['tangled'] else 'no'} | {len(r['remeshed_at'])} | "
                 f"{r['stopped']} |"
             )
     return "\n".join(lines)

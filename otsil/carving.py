@@ -8,12 +8,20 @@ transport leaves it short (thin parts, whose few pixels weigh little against
 the body's) or webbed (notches between parts). :class:`ContourTransport` is
 that velocity: faded centroids transport plus the contour force of
 :func:`otsil.multiview.contour_force`, an active contour per view whose
-direction is read off the mesh's own rendered silhouette; the ``"rim"`` rule
+direction is read off the mesh's own rendered silhouette, and the growth
+force of :func:`otsil.multiview.growth_force`, which pulls an outline along
+the whole length of a part it misses; the ``"rim"`` rule
 (:func:`otsil.multiview.combine_velocities`) keeps each view's part only on
 that view's outline. :func:`carve_views` runs the phases as successive
 :func:`otsil.morph` runs in one iteration budget, remeshing every few
 iterations after the first (faces stretched into a growing part are split
-again). Nothing is chosen per model: a phase ends when its mean IoU over the
+again). Each remeshing, and a last one after the final iteration, first
+projects the mesh onto the visual hull's constraints (``CarvingSchedule.clip``):
+the mesh is rebuilt as the outline of the region it encloses inside the
+views' visual hull (:func:`otsil.untangle.rebuild`, :func:`hull_occupancy`).
+The velocities grow what is missing; the projection removes what no view
+allows, and with it any part of the surface turned inside out or crossing
+itself (a flattening sphere's layers pass through each other). Nothing is chosen per model: a phase ends when its mean IoU over the
 views has stopped rising (the :class:`otsil.StopRule` plateau, ``patience``
 and ``min_delta``) or its share of the budget is spent, and the refined
 mesh's edges are set in image space (about ``edge_pixels`` pixels in the view
@@ -59,9 +67,6 @@ class Phase:
         Large Steps' step size and smoothing weight (:class:`otsil.LargeSteps`).
     fill : float
         Groove-filling gain of the ``"rim"`` rule (``combine_options["fill"]``).
-    hull : float
-        Gain of the ``"rim"`` rule's visual-hull force (``combine_options["hull"]``,
-        :func:`otsil.multiview.hull_force`; 0: off).
     refine : bool
         Remesh to the image-space edge length before the phase starts.
     remesh_every : int or None
@@ -78,20 +83,22 @@ class Phase:
     lr: float = 0.3
     lambda_: float = 19.0
     fill: float = 1.0
-    hull: float = 0.0
     refine: bool = False
     remesh_every: int | None = None
     share: float = 1.0
 
 
 #: Find the shape on the start mesh; refine and pull the outlines onto the targets'
-#: (remeshing every 10 iterations); then the same at a smaller step, the transport
-#: always at full weight and the force doubled.
+#: and along the parts they miss (remeshing every 10 iterations); then the same at a
+#: smaller step, the transport always at full weight and the forces doubled. No groove
+#: filling after the shape phase: the visual-hull clip of :class:`CarvingSchedule`
+#: carves the concavities the views show, which the filling would lift back.
 DEFAULT_PHASES = (
     Phase("shape", "centroids", {"weights": "area"}, lr=0.3, share=0.3),
-    Phase("detail", "contour", {}, lr=0.1, lambda_=5.5, refine=True, remesh_every=10, share=0.4),
-    Phase("carve", "contour", {"fade": 0.0, "gain": 2.0}, lr=0.03, lambda_=5.5, fill=0.5,
-          refine=True, remesh_every=10),
+    Phase("detail", "contour", {"grow": 1.0}, lr=0.1, lambda_=5.5, fill=0.0, refine=True,
+          remesh_every=10, share=0.4),
+    Phase("carve", "contour", {"fade": 0.0, "gain": 2.0, "grow": 1.0}, lr=0.03, lambda_=5.5,
+          fill=0.0, refine=True, remesh_every=10),
 )  # fmt: skip
 
 
@@ -108,20 +115,26 @@ class CarvingSchedule:
     patience, min_delta : int, float
         A phase's pass (not the last phase's) ends when the mean IoU has not
         risen by more than ``min_delta`` for ``patience`` iterations.
-    untangle : bool
-        At every remeshing, check the mesh for parts turned inside out or
-        crossing (:func:`otsil.untangle.tangled`, on a grid of the refined
-        edge length) and, if so, rebuild it as the outline of the region it
-        encloses (:func:`otsil.untangle.rebuild`, cells of half that length)
-        before remeshing.
+    clip : bool
+        Project onto the visual hull's constraints: at every remeshing (a
+        phase's refinement and its ``remesh_every``), and once more after the
+        last iteration on cells half as large, rebuild the mesh as the outline
+        of the region it encloses inside the views' visual hull
+        (:func:`refine_for_views` with ``clip_to``). No part of the result then
+        projects outside any view's mask, and no part of it is turned inside
+        out or crosses itself.
+    clip_cell : float
+        The clip's grid cell during the run, as a share of the median refined
+        edge length (the last projection uses half of it); a part thinner than
+        about a cell does not survive the rebuild.
     """
 
     phases: tuple[Phase, ...] = DEFAULT_PHASES
     edge_pixels: float = 3.0
     patience: int = 12
     min_delta: float = 1e-3
-    untangle: bool = False
-    clip: bool = False
+    clip: bool = True
+    clip_cell: float = 1.0
 
     def __post_init__(self):
         if not self.phases:
@@ -218,44 +231,35 @@ class ContourTransport:
 
 
 def refine_for_views(
-    mesh: Mesh, cameras: Sequence, edge_pixels: float, *, untangle: bool = False, clip_to=None,
-    cell: float = 1.0,
+    mesh: Mesh, cameras: Sequence, edge_pixels: float, *, clip_to=None, cell: float = 1.0
 ) -> Mesh:
     """``mesh`` remeshed isotropically so its edges project to about ``edge_pixels`` pixels.
 
     The per-vertex target is the smallest over the cameras of
     :func:`otsil.remesh.image_edge_length`: the view that sees a part largest
-    sets its resolution. ``untangle``: first rebuild a mesh that
-    :func:`otsil.untangle.tangled` finds turned inside out or crossing
-    (grid cells of the median target length) as :func:`otsil.untangle.rebuild`
-    (cells of half of it). ``clip_to``: (camera, mask) pairs; the mesh is
-    always rebuilt, as the outline of the region it encloses that lies inside
-    their visual hull (:func:`hull_occupancy`), on cells of ``cell`` times
-    the median target length. A rebuilt surface the remesher refuses (marching cubes can leave a
-    non-manifold edge where two cells touch along an edge only) is dropped
-    and the mesh remeshed as it was.
+    sets its resolution. ``clip_to``: (camera, mask) pairs; the mesh is first
+    rebuilt as the outline of the region it encloses that lies inside their
+    visual hull (:func:`otsil.untangle.rebuild` with :func:`hull_occupancy`,
+    on cells of ``cell`` times the median target length), which also undoes
+    any part turned inside out or crossing itself. A rebuilt surface the
+    remesher refuses (marching cubes can leave a non-manifold edge where two
+    cells touch along an edge only) is dropped and the mesh remeshed as it was.
     """
     from otsil.remesh import image_edge_length, remesh
 
     def lengths(m):
         return np.min([image_edge_length(m, c, edge_pixels) for c in cameras], axis=0)
 
-    target = lengths(mesh)
-    if untangle or clip_to is not None:
-        from otsil.untangle import rebuild, tangled
+    if clip_to is not None:
+        from otsil.untangle import rebuild
 
-        step = cell * float(np.median(target))
-        new = None
-        if clip_to is not None:
-            new = rebuild(mesh, step, occupancy=lambda p: hull_occupancy(clip_to, p, step))
-        elif tangled(mesh, step):
-            new = rebuild(mesh, step / 2)
-        if new is not None:
-            try:
-                return remesh(new, lengths(new))
-            except ValueError:  # marching cubes' rare non-manifold edge: keep the mesh as it was
-                pass
-    return remesh(mesh, target)
+        step = cell * float(np.median(lengths(mesh)))
+        new = rebuild(mesh, step, occupancy=lambda p: hull_occupancy(clip_to, p, step))
+        try:
+            return remesh(new, lengths(new))
+        except ValueError:  # marching cubes' rare non-manifold edge: keep the mesh as it was
+            pass
+    return remesh(mesh, lengths(mesh))
 
 
 def hull_occupancy(views: Sequence, points: np.ndarray, step: float) -> np.ndarray:
@@ -345,8 +349,9 @@ def carve_views(
         if done >= end and result is not None:
             break
         if phase.refine and done > 0:
-            mesh = refine_for_views(mesh, cams, schedule.edge_pixels, untangle=schedule.untangle,
-                                    clip_to=tuple(views) if schedule.clip else None)
+            mesh = refine_for_views(mesh, cams, schedule.edge_pixels,
+                                    clip_to=tuple(views) if schedule.clip else None,
+                                    cell=schedule.clip_cell)
             faces[done + 1] = mesh.faces
         result = _run_phase(mesh, views, phase, end - done, done, last, schedule, keep,
                             snapshots, callback, target_iou, patience, min_delta, solver,
@@ -361,7 +366,8 @@ def carve_views(
             break  # reached the target, stopped by the caller, diverged or failed
     if schedule.clip and stopped in ("iterations", "stalled", "target_iou", "callback"):
         # the last projection on a finer grid: it is the result
-        mesh = refine_for_views(mesh, cams, schedule.edge_pixels, clip_to=tuple(views), cell=0.5)
+        mesh = refine_for_views(mesh, cams, schedule.edge_pixels, clip_to=tuple(views),
+                                cell=0.5 * schedule.clip_cell)
         scores = _view_ious(mesh, views)
         history[-1] = replace(history[-1], iou=float(np.mean(scores)), view_iou=scores)
         faces[history[-1].iteration] = mesh.faces
@@ -394,9 +400,9 @@ def _run_phase(mesh, views, phase, budget, offset, last, schedule, keep, snapsho
         min_delta=min_delta if last else schedule.min_delta,
         save=None, callback=hook, solver=solver, transport_options=transport_options,
         progress=progress, combine=combine,
-        combine_options={"fill": phase.fill, "hull": phase.hull, **(combine_options or {})},
+        combine_options={"fill": phase.fill, **(combine_options or {})},
         refine=_ViewRemesher(tuple(c for c, _ in views), schedule.edge_pixels, phase.remesh_every,
-                             schedule.untangle, tuple(views) if schedule.clip else None)
+                             tuple(views) if schedule.clip else None, schedule.clip_cell)
         if phase.remesh_every else None,
     )  # fmt: skip
 
@@ -419,12 +425,12 @@ class _ViewRemesher:
     cameras: tuple
     edge_pixels: float
     every: int
-    untangle: bool = False
     clip_to: tuple | None = None
+    cell: float = 1.0
 
     def __call__(self, record, mesh: Mesh) -> Mesh | None:
         it = record.iteration
         if it == 0 or it % self.every:
             return None
-        return refine_for_views(mesh, self.cameras, self.edge_pixels, untangle=self.untangle,
-                                clip_to=self.clip_to)  # fmt: skip
+        return refine_for_views(mesh, self.cameras, self.edge_pixels, clip_to=self.clip_to,
+                                cell=self.cell)

@@ -349,12 +349,9 @@ class Estimation:
             for v, w in zip(views, warm_starts, strict=True)
         )  # fmt: skip
         t0 = time.perf_counter()
-        options = dict(self.combine_options)
-        if options.get("hull"):  # the visual-hull force reads the views' target masks
-            options["targets"] = [v.mask for v in views]
         velocity = combine_velocities(
             mesh, [v.camera for v in views], [e.velocity for e in ests], self.combine,
-            masks=masks, **options,
+            masks=masks, **self.combine_options,
         )  # fmt: skip
         seconds = {**_sum_seconds(ests), "combine": time.perf_counter() - t0}
         return StepEstimate(velocity, ests, seconds)
@@ -439,7 +436,7 @@ def morph(
         How several views' velocities are combined (ignored for one view); see
         :func:`otsil.multiview.combine_velocities`.
     combine_options : dict, optional
-        ``rim_width``, ``fill`` and ``hull`` of :func:`otsil.multiview.combine_velocities`;
+        ``rim_width`` and ``fill`` of :func:`otsil.multiview.combine_velocities`;
         checked even for one view, where they have no effect.
     refine : Refiner, "auto" or None
         Called before every step; may return a mesh with new connectivity
@@ -687,7 +684,7 @@ def _refined(mesh) -> Mesh | None:
 
 def _combine_options(options: dict | None) -> dict:
     """``combine_options`` checked by name, so a misspelt option is not silently ignored."""
-    allowed = ("rim_width", "fill", "hull")
+    allowed = ("rim_width", "fill")
     options = dict(options or {})
     unknown = sorted(set(options) - set(allowed))
     if unknown:

@@ -24,7 +24,6 @@ __all__ = [
     "rim_distance",
     "signed_distance",
     "contour_force",
-    "hull_force",
     "growth_force",
     "groove_fill",
     "vertex_normals",
@@ -207,8 +206,6 @@ def combine_velocities(
     fill: float = GROOVE_FILL,
     rim_width: float = RIM_WIDTH,
     masks: Sequence[np.ndarray] | None = None,
-    hull: float = 0.0,
-    targets: Sequence[np.ndarray] | None = None,
 ) -> np.ndarray:
     """Combine the views' per-vertex velocities (K of shape (V, 3)) into one (V, 3).
 
@@ -237,13 +234,6 @@ def combine_velocities(
       afterwards stays where it is, and those grooves are invisible to every
       view. ``groove_fill`` lifts them back to their neighbours (outward only,
       so the free surface is not shrunk); ``fill = 0`` turns it off.
-      With ``hull > 0`` the rule adds the visual-hull constraint at *every*
-      vertex, on a rim or not: ``hull · n (n · Σₖ hₖ)`` with hₖ the
-      :func:`hull_force` of view k's target mask ``targets[k]`` (required
-      then), nonzero only where the vertex projects outside that mask. A
-      vertex outside any view's mask lies outside the visual hull, wherever it
-      is on the surface; the contour force, on the rims only, does the
-      opposite half (uncovered target pixels pull the outline out).
 
     How the rules and the filling compare: ``docs/results.md`` (shape from
     silhouettes).
@@ -252,10 +242,6 @@ def combine_velocities(
         return velocities[0]
     if not fill >= 0:
         raise ValueError(f"fill must be non-negative (0 turns groove filling off), got {fill}")
-    if not hull >= 0:
-        raise ValueError(f"hull must be non-negative (0 turns the hull force off), got {hull}")
-    if hull and (targets is None or len(targets) != len(cameras)):
-        raise ValueError("the hull force needs one target mask per camera in targets")
     w = view_weights(mesh, cameras, rule, rim_width=rim_width, masks=masks)
     v = np.stack(velocities)
     if rule != "rim":
@@ -265,9 +251,6 @@ def combine_velocities(
     combined = (np.einsum("kv,kvj,vj->v", w, v, n) / np.maximum(total, 1.0))[:, None] * n
     if fill:
         combined += fill * (1.0 - np.minimum(total, 1.0))[:, None] * groove_fill(mesh)
-    if hull:
-        h = sum(hull_force(mesh, c, t) for c, t in zip(cameras, targets, strict=True))
-        combined += hull * np.einsum("vj,vj->v", h, n)[:, None] * n
     return combined
 
 
@@ -502,44 +485,6 @@ def contour_force(
     norm = np.linalg.norm(e, axis=1, keepdims=True)
     e = np.divide(e, norm, out=np.zeros_like(e), where=norm > 0)
     out[inside] = camera.backproject(mesh.vertices[inside], s[:, None] * e)
-    return out
-
-
-def hull_force(mesh: Mesh, camera: Camera, mask: np.ndarray, reach: float = 8.0) -> np.ndarray:
-    """Per-vertex velocity (V, 3) that moves every vertex projecting outside ``mask`` into it.
-
-    A vertex whose projection falls outside the target mask of a calibrated
-    view lies outside the visual hull (the intersection of the views'
-    silhouette cones), wherever it is on the surface: on the outline, behind
-    it or inside the rendered silhouette (a web across a notch). Its
-    projection is moved towards the mask, along the unit gradient of the
-    mask's :func:`signed_distance` (lightly smoothed, σ = 1 pixel, read
-    bilinearly), by its distance to the mask's outline clipped to ``reach``
-    pixels, and that image motion is lifted with the pseudo-inverse of the
-    projection's Jacobian (as :func:`contour_force`). Vertices inside the
-    mask, and those projecting outside the image, get 0. The direction comes
-    from the target alone, so it does not depend on the surface's orientation.
-    """
-    from scipy.ndimage import gaussian_filter, map_coordinates
-
-    out = np.zeros_like(mesh.vertices)
-    sdf = signed_distance(mask)
-    if not np.isfinite(sdf).all():  # an empty or full mask has no outline to move towards
-        return out
-    gy, gx = np.gradient(gaussian_filter(sdf, 1.0))
-    uv, _ = camera.project(mesh.vertices)
-    h, w = sdf.shape
-    # pixel centres sit at half-integers: array index = position − 0.5
-    rows, cols = uv[:, 1] - 0.5, uv[:, 0] - 0.5
-    inside = np.isfinite(uv).all(axis=1) & (rows >= 0) & (rows <= h - 1)
-    inside &= (cols >= 0) & (cols <= w - 1)
-    at = [rows[inside], cols[inside]]
-    depth = np.minimum(-map_coordinates(sdf, at, order=1), reach)
-    g = np.column_stack([map_coordinates(d, at, order=1) for d in (gx, gy)])
-    norm = np.linalg.norm(g, axis=1, keepdims=True)
-    g = np.divide(g, norm, out=np.zeros_like(g), where=norm > 0)
-    motion = np.where(depth[:, None] > 0, depth[:, None] * g, 0.0)
-    out[inside] = camera.backproject(mesh.vertices[inside], motion)
     return out
 
 

@@ -7,11 +7,12 @@ surface (Jacobson et al. 2013): at a point of space it is the signed number
 of times the surface wraps around the point, 1 inside and 0 outside a closed,
 embedded, outward-oriented surface, and −1 in a pocket turned inside out
 or 2 where two layers overlap. :func:`enclosed_volume` measures the region
-the surface encloses whatever its orientation (``|w| > 1/2``);
-:func:`tangled` compares it with the signed volume (the integral of w),
-which the two defects lower; :func:`rebuild` replaces the mesh by the
-outline of that region (its largest connected part, marching cubes at the
-½ level of ``|w|``). The result is closed, embedded and outward-oriented,
+the surface encloses whatever its orientation (``|w| > 1/2``) and
+:func:`misfolded_volume` the part of it wrapped the wrong number of times;
+:func:`tangled` says whether there is any; :func:`rebuild` replaces the mesh
+by the outline of the enclosed region (its largest connected part, marching
+cubes at the ½ level of ``|w|``, optionally cut by an allowed space such as a
+visual hull). The result is closed, embedded and outward-oriented,
 but it is a new mesh (the vertices do not correspond to the old ones) and
 its genus is that of the region.
 """
@@ -24,7 +25,7 @@ import numpy as np
 
 from otsil.mesh import Mesh
 
-__all__ = ["WindingGrid", "winding_grid", "enclosed_volume", "tangled", "rebuild"]
+__all__ = ["WindingGrid", "winding_grid", "enclosed_volume", "misfolded_volume", "tangled", "rebuild"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,22 +77,25 @@ def enclosed_volume(grid: WindingGrid) -> float:
     return float(np.count_nonzero(np.abs(grid.values) > 0.5)) * grid.cell_volume
 
 
-def tangled(mesh: Mesh, step: float, tolerance: float = 0.05) -> bool:
-    """Whether ``mesh`` is turned inside out or crosses itself somewhere.
+def misfolded_volume(grid: WindingGrid) -> float:
+    """Volume wrapped the wrong number of times: ``w < −½`` (inside out) or ``w > 3/2`` (twice)."""
+    w = grid.values
+    return float(np.count_nonzero((w < -0.5) | (w > 1.5))) * grid.cell_volume
 
-    True when its signed volume (:func:`otsil.quality.signed_volume`, the
-    integral of the winding number) falls short of :func:`enclosed_volume` on
-    a grid of cell size ``step`` by more than ``tolerance`` of it: an
-    inverted pocket counts negatively in the first and positively in the
-    second, and a region wrapped twice counts twice in the first and once in
-    the second, which lowers the ratio too (the first's excess is paid by an
-    inverted fold around the overlap). A clean surface has a ratio of 1 up
-    to the grid's resolution of its outline.
+
+def tangled(mesh: Mesh, step: float, tolerance: float = 0.002) -> bool:
+    """Whether ``mesh`` is turned inside out or wraps space twice somewhere.
+
+    True when its :func:`misfolded_volume` on a grid of cell size ``step``
+    exceeds ``tolerance`` of its :func:`enclosed_volume`. On a closed,
+    embedded, outward surface w is 0 or 1 at every cell centre away from the
+    surface (and between them within a cell of it), so the misfolded volume
+    is 0; a pocket turned inside out (w = −1), a fold whose layers have passed
+    through each other (w = 2 in the overlap) or a whole surface with its
+    faces reversed all count.
     """
-    from otsil.quality import signed_volume
-
-    enclosed = enclosed_volume(winding_grid(mesh, step))
-    return bool(signed_volume(mesh.vertices, mesh.faces) < (1 - tolerance) * enclosed)
+    grid = winding_grid(mesh, step)
+    return misfolded_volume(grid) > tolerance * enclosed_volume(grid)
 
 
 def rebuild(mesh: Mesh, step: float, occupancy=None) -> Mesh:

@@ -7,7 +7,7 @@ import pytest
 
 from otsil import shapes
 from otsil.quality import count_self_intersections, is_closed, signed_volume
-from otsil.untangle import enclosed_volume, rebuild, tangled, winding_grid
+from otsil.untangle import enclosed_volume, misfolded_volume, rebuild, tangled, winding_grid
 
 
 def _pushed_through(k: float):
@@ -43,6 +43,18 @@ def test_a_surface_pushed_through_itself_is_caught():
     t = _pushed_through(-2.0)
     assert count_self_intersections(t) > 0  # the premise: it crosses itself
     assert tangled(t, 0.05)
+    assert misfolded_volume(winding_grid(shapes.sphere(3), 0.05)) == 0.0
+
+
+def test_a_fold_wrapping_space_twice_is_caught():
+    # two unit balls' surfaces in one mesh, overlapping: the lens between them has w = 2
+    a = shapes.sphere(3)
+    b = a.with_vertices(a.vertices + [1.0, 0, 0])
+    both = type(a)(np.vstack([a.vertices, b.vertices]), np.vstack([a.faces, b.faces + a.n_vertices]))
+    g = winding_grid(both, 0.05)
+    # independent reference: the lens of two unit balls 1 apart has volume 5π/12
+    assert misfolded_volume(g) == pytest.approx(5 * np.pi / 12, rel=0.1)
+    assert tangled(both, 0.05)
 
 
 def test_a_surface_inside_out_is_caught():
