@@ -21,9 +21,10 @@ the mesh is rebuilt as the outline of the region it encloses inside the
 views' visual hull (:func:`otsil.untangle.rebuild`, :func:`hull_occupancy`).
 The velocities grow what is missing; the projection removes what no view
 allows, and with it any part of the surface turned inside out or crossing
-itself (a flattening sphere's layers pass through each other). Nothing is chosen per model: a phase ends when its mean IoU over the
-views has stopped rising (the :class:`otsil.StopRule` plateau, ``patience``
-and ``min_delta``) or its share of the budget is spent, and the refined
+itself (a flattening sphere's layers pass through each other). Nothing is
+chosen per model: a phase ends when its mean IoU over the views has stopped
+rising (the :class:`otsil.StopRule` plateau, ``patience`` and
+``min_delta``) or its share of the budget is spent, and the refined
 mesh's edges are set in image space (about ``edge_pixels`` pixels in the view
 that sees them largest, :func:`otsil.remesh.image_edge_length`), so the
 vertex count follows the views' resolution and the object's size in them.
@@ -349,9 +350,13 @@ def carve_views(
         if done >= end and result is not None:
             break
         if phase.refine and done > 0:
-            mesh = refine_for_views(mesh, cams, schedule.edge_pixels,
-                                    clip_to=tuple(views) if schedule.clip else None,
-                                    cell=schedule.clip_cell)
+            mesh = refine_for_views(
+                mesh,
+                cams,
+                schedule.edge_pixels,
+                clip_to=tuple(views) if schedule.clip else None,
+                cell=schedule.clip_cell,
+            )
             faces[done + 1] = mesh.faces
         result = _run_phase(mesh, views, phase, end - done, done, last, schedule, keep,
                             snapshots, callback, target_iou, patience, min_delta, solver,
@@ -366,8 +371,9 @@ def carve_views(
             break  # reached the target, stopped by the caller, diverged or failed
     if schedule.clip and stopped in ("iterations", "stalled", "target_iou", "callback"):
         # the last projection on a finer grid: it is the result
-        mesh = refine_for_views(mesh, cams, schedule.edge_pixels, clip_to=tuple(views),
-                                cell=0.5 * schedule.clip_cell)
+        mesh = refine_for_views(
+            mesh, cams, schedule.edge_pixels, clip_to=tuple(views), cell=0.5 * schedule.clip_cell
+        )
         scores = _view_ious(mesh, views)
         history[-1] = replace(history[-1], iou=float(np.mean(scores)), view_iou=scores)
         faces[history[-1].iteration] = mesh.faces
@@ -432,5 +438,6 @@ class _ViewRemesher:
         it = record.iteration
         if it == 0 or it % self.every:
             return None
-        return refine_for_views(mesh, self.cameras, self.edge_pixels, clip_to=self.clip_to,
-                                cell=self.cell)
+        return refine_for_views(
+            mesh, self.cameras, self.edge_pixels, clip_to=self.clip_to, cell=self.cell
+        )

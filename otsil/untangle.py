@@ -25,7 +25,14 @@ import numpy as np
 
 from otsil.mesh import Mesh
 
-__all__ = ["WindingGrid", "winding_grid", "enclosed_volume", "misfolded_volume", "tangled", "rebuild"]
+__all__ = [
+    "WindingGrid",
+    "winding_grid",
+    "enclosed_volume",
+    "misfolded_volume",
+    "tangled",
+    "rebuild",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,7 +134,8 @@ def rebuild(mesh: Mesh, step: float, occupancy=None) -> Mesh:
         # only cells already above the level can cross it (elsewhere min() stays below ½)
         cells = np.flatnonzero(field > 0.5)
         index = np.column_stack(np.unravel_index(cells, field.shape))
-        field.flat[cells] = np.minimum(field.flat[cells], occupancy(grid.origin + step * (index + 0.5)))
+        allowed = occupancy(grid.origin + step * (index + 0.5))
+        field.flat[cells] = np.minimum(field.flat[cells], allowed)
     parts, n = label(field > 0.5)
     if n == 0:
         raise ValueError(f"the mesh encloses no grid cell of size {step:g}; use a smaller step")

@@ -175,7 +175,7 @@ def test_clipping_keeps_the_result_inside_the_visual_hull():
     plain = carve_views(normalize(shapes.sphere(2)), views, 20, schedule=CarvingSchedule())
     # the last projection's cells: half the refined edge length (3 px) at the views' centre
     cell = 0.5 * 3 * 2 * 3.5 * np.tan(np.radians(20)) / 64
-    outside = [np.mean(hull_occupancy(views, m.vertices, cell) == 0.0) for m in (r.mesh, plain.mesh)]
+    outside = [np.mean(hull_occupancy(views, m.vertices, cell) == 0) for m in (r.mesh, plain.mesh)]
     assert outside[0] < 0.01 and outside[1] > 0.05, outside  # no vertex half a cell outside
     # the last record scores the projected mesh
     for (c, mask), score in zip(views, r.history[-1].view_iou, strict=True):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from otsil import shapes
+from otsil.mesh import Mesh
 from otsil.quality import count_self_intersections, is_closed, signed_volume
 from otsil.untangle import enclosed_volume, misfolded_volume, rebuild, tangled, winding_grid
 
@@ -50,7 +51,7 @@ def test_a_fold_wrapping_space_twice_is_caught():
     # two unit balls' surfaces in one mesh, overlapping: the lens between them has w = 2
     a = shapes.sphere(3)
     b = a.with_vertices(a.vertices + [1.0, 0, 0])
-    both = type(a)(np.vstack([a.vertices, b.vertices]), np.vstack([a.faces, b.faces + a.n_vertices]))
+    both = Mesh(np.vstack([a.vertices, b.vertices]), np.vstack([a.faces, b.faces + a.n_vertices]))
     g = winding_grid(both, 0.05)
     # independent reference: the lens of two unit balls 1 apart has volume 5π/12
     assert misfolded_volume(g) == pytest.approx(5 * np.pi / 12, rel=0.1)
@@ -59,7 +60,7 @@ def test_a_fold_wrapping_space_twice_is_caught():
 
 def test_a_surface_inside_out_is_caught():
     m = shapes.sphere(3)
-    assert tangled(type(m)(m.vertices, m.faces[:, ::-1]), 0.05)
+    assert tangled(Mesh(m.vertices, m.faces[:, ::-1]), 0.05)
 
 
 @pytest.mark.parametrize("k", [-2.0, -3.0])
@@ -94,7 +95,7 @@ def test_rebuild_within_an_occupancy_cuts_the_region():
 def test_rebuild_keeps_the_largest_part_and_refuses_nothing_enclosed():
     a = shapes.sphere(2)
     b = a.with_vertices(a.vertices * 0.3 + [3.0, 0, 0])
-    both = type(a)(np.vstack([a.vertices, b.vertices]), np.vstack([a.faces, b.faces + a.n_vertices]))
+    both = Mesh(np.vstack([a.vertices, b.vertices]), np.vstack([a.faces, b.faces + a.n_vertices]))
     r = rebuild(both, 0.05)
     assert r.vertices[:, 0].max() < 1.1  # the small ball is gone
     with pytest.raises(ValueError, match="smaller step"):
