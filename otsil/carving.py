@@ -142,6 +142,9 @@ class CarvingSchedule:
             raise ValueError("a carving schedule needs at least one phase")
         if not (np.isfinite(self.edge_pixels) and self.edge_pixels > 0):
             raise ValueError(f"edge_pixels must be a positive number, got {self.edge_pixels!r}")
+        c = self.clip_cell
+        if isinstance(c, bool) or not (np.isfinite(c) and c > 0):
+            raise ValueError(f"clip_cell must be a positive number, got {self.clip_cell!r}")
         p = self.patience
         if isinstance(p, bool) or int(p) != p or p < 1:
             raise ValueError(f"patience must be a positive integer, got {self.patience!r}")
@@ -244,7 +247,8 @@ def refine_for_views(
     on cells of ``cell`` times the median target length), which also undoes
     any part turned inside out or crossing itself. A rebuilt surface the
     remesher refuses (marching cubes can leave a non-manifold edge where two
-    cells touch along an edge only) is dropped and the mesh remeshed as it was.
+    cells touch along an edge only), or a mesh enclosing no cell inside the
+    hull, is left as it was and remeshed.
     """
     from otsil.remesh import image_edge_length, remesh
 
@@ -255,10 +259,10 @@ def refine_for_views(
         from otsil.untangle import rebuild
 
         step = cell * float(np.median(lengths(mesh)))
-        new = rebuild(mesh, step, occupancy=lambda p: hull_occupancy(clip_to, p, step))
         try:
+            new = rebuild(mesh, step, occupancy=lambda p: hull_occupancy(clip_to, p, step))
             return remesh(new, lengths(new))
-        except ValueError:  # marching cubes' rare non-manifold edge: keep the mesh as it was
+        except ValueError:  # nothing inside the hull, or a non-manifold edge: keep the mesh
             pass
     return remesh(mesh, lengths(mesh))
 
@@ -334,7 +338,11 @@ def carve_views(
     -------
     MorphResult
         One history over the phases (each phase's iteration 0 dropped after
-        the first); ``faces`` records the remeshings.
+        the first); ``faces`` records the remeshings. With
+        ``schedule.clip`` the result is the last iterate projected onto the
+        visual hull: the last record's IoUs, the last snapshot and the faces
+        recorded at the last iteration are the projected mesh's (the callback
+        saw the iterate before the projection).
     """
     from otsil.morph import MorphResult, _save_rule
 

@@ -472,13 +472,7 @@ def contour_force(
         return out
     depth = gaussian_filter(np.clip(signed_distance(rendered), -reach, reach), 1.0)
     gy, gx = np.gradient(depth)
-    uv, _ = camera.project(mesh.vertices)
-    h, w = sdf.shape
-    # pixel centres sit at half-integers: array index = position − 0.5
-    rows, cols = uv[:, 1] - 0.5, uv[:, 0] - 0.5
-    inside = np.isfinite(uv).all(axis=1) & (rows >= 0) & (rows <= h - 1)
-    inside &= (cols >= 0) & (cols <= w - 1)
-    at = [rows[inside], cols[inside]]
+    inside, at = _pixel_coordinates(mesh, camera, sdf.shape)
     s = map_coordinates(np.clip(sdf, -reach, reach), at, order=1)
     # outward: down the rendered silhouette's depth
     e = -np.column_stack([map_coordinates(g, at, order=1) for g in (gx, gy)])
@@ -486,6 +480,20 @@ def contour_force(
     e = np.divide(e, norm, out=np.zeros_like(e), where=norm > 0)
     out[inside] = camera.backproject(mesh.vertices[inside], s[:, None] * e)
     return out
+
+
+def _pixel_coordinates(mesh: Mesh, camera: Camera, shape) -> tuple[np.ndarray, list]:
+    """Which vertices project within the image's pixel centres, and their (row, column) indices.
+
+    For ``scipy.ndimage.map_coordinates``: pixel centres sit at half-integers,
+    so an array index is the position − 0.5.
+    """
+    uv, _ = camera.project(mesh.vertices)
+    h, w = shape
+    rows, cols = uv[:, 1] - 0.5, uv[:, 0] - 0.5
+    inside = np.isfinite(uv).all(axis=1) & (rows >= 0) & (rows <= h - 1)
+    inside &= (cols >= 0) & (cols <= w - 1)
+    return inside, [rows[inside], cols[inside]]
 
 
 def growth_force(
@@ -530,12 +538,7 @@ def growth_force(
     field = np.divide(sums[:2], count, out=np.zeros_like(sums[:2]), where=count > 1e-3)
     length = np.linalg.norm(field, axis=0)
     field *= np.minimum(1.0, reach / np.maximum(length, 1e-12))
-    uv, _ = camera.project(mesh.vertices)
-    h, w = rendered.shape
-    rows, cols = uv[:, 1] - 0.5, uv[:, 0] - 0.5
-    inside = np.isfinite(uv).all(axis=1) & (rows >= 0) & (rows <= h - 1)
-    inside &= (cols >= 0) & (cols <= w - 1)
-    at = [rows[inside], cols[inside]]
+    inside, at = _pixel_coordinates(mesh, camera, rendered.shape)
     # image motion (u, v) = (columns, rows)
     motion = np.column_stack([map_coordinates(field[1], at, order=1),
                               map_coordinates(field[0], at, order=1)])  # fmt: skip

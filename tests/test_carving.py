@@ -49,7 +49,9 @@ def test_the_default_with_several_views_beats_centroids_throughout():
 def test_one_history_over_the_phases():
     truth, views, _ = _puppet_views(2, 64)
     seen = []
+    # without the last projection onto the hull, which replaces the last iterate the callback saw
     r = carve_views(normalize(shapes.sphere(2)), views, 24, save=5,
+                    schedule=CarvingSchedule(clip=False),
                     callback=lambda rec, m: seen.append((rec.iteration, m.n_vertices)))  # fmt: skip
     its = [h.iteration for h in r.history]
     assert its == list(range(len(its))) and its[-1] == 24
@@ -96,6 +98,10 @@ def test_bad_schedules_are_refused():
         CarvingSchedule(edge_pixels=0.0)
     with pytest.raises(ValueError, match="patience"):
         CarvingSchedule(patience=0)
+    with pytest.raises(ValueError, match="clip_cell"):
+        CarvingSchedule(clip_cell=0.0)
+    with pytest.raises(ValueError, match="grow"):
+        ContourTransport(grow=-1.0)
     assert Phase("x", "centroids").share == 1.0
     with pytest.raises(ValueError, match="remesh_every"):
         CarvingSchedule(phases=(Phase("x", "centroids", remesh_every=0),))
@@ -170,16 +176,20 @@ def test_hull_occupancy_is_one_half_on_the_hull_outline():
 
 
 def test_clipping_keeps_the_result_inside_the_visual_hull():
+    # two iterations: the unclipped mesh is still about the start sphere, mostly outside the hull
     truth, views, test = _puppet_views(4, 64)
-    r = carve_views(normalize(shapes.sphere(2)), views, 20, schedule=CarvingSchedule(clip=True))
-    plain = carve_views(normalize(shapes.sphere(2)), views, 20, schedule=CarvingSchedule())
+    r = carve_views(normalize(shapes.sphere(2)), views, 2, schedule=CarvingSchedule(clip=True))
+    plain = carve_views(normalize(shapes.sphere(2)), views, 2, schedule=CarvingSchedule(clip=False))
     # the last projection's cells: half the refined edge length (3 px) at the views' centre
     cell = 0.5 * 3 * 2 * 3.5 * np.tan(np.radians(20)) / 64
     outside = [np.mean(hull_occupancy(views, m.vertices, cell) == 0) for m in (r.mesh, plain.mesh)]
-    assert outside[0] < 0.01 and outside[1] > 0.05, outside  # no vertex half a cell outside
-    # the last record scores the projected mesh
+    assert outside[0] < 0.01 and outside[1] > 0.5, outside  # no vertex half a cell outside
+    assert r.history[-1].iou > plain.history[-1].iou + 0.1
+    # the last record, snapshot and faces are the projected mesh's
     for (c, mask), score in zip(views, r.history[-1].view_iou, strict=True):
         assert score == pytest.approx(iou(rasterize(r.mesh, c).mask, mask))
+    np.testing.assert_array_equal(r.mesh_at(2).faces, r.mesh.faces)
+    np.testing.assert_array_equal(r.mesh_at(2).vertices, r.mesh.vertices)
 
 
 def test_growth_force_pulls_the_outline_along_a_missing_arm():
@@ -201,3 +211,14 @@ def test_growth_force_pulls_the_outline_along_a_missing_arm():
     assert np.linalg.norm(c[k]) < 0.6 * np.linalg.norm(f[k])
     # nothing missing, nothing to grow
     np.testing.assert_array_equal(growth_force(ball, cam, rasterize(ball, cam).mask), 0.0)
+
+
+def test_a_clip_that_leaves_nothing_keeps_the_mesh():
+    # views whose masks are empty carve the whole space: the clip is skipped, not fatal
+    m = shapes.sphere(2)
+    cams = ring_cameras(2, resolution=64)
+    empty = [(c, np.zeros((64, 64), bool)) for c in cams]
+    r = refine_for_views(m, cams, 3.0, clip_to=empty)
+    plain = refine_for_views(m, cams, 3.0)
+    np.testing.assert_array_equal(r.faces, plain.faces)
+    np.testing.assert_allclose(r.vertices, plain.vertices)
