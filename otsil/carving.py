@@ -24,7 +24,9 @@ allows, and with it any part of the surface turned inside out or crossing
 itself (a flattening sphere's layers pass through each other). Nothing is
 chosen per model: a phase ends when its mean IoU over the views has stopped
 rising (the :class:`otsil.StopRule` plateau, ``patience`` and
-``min_delta``) or its share of the budget is spent, and the refined
+``min_delta``; where a phase remeshes, between the IoUs just after consecutive
+remeshings: :func:`stalled`)
+or its share of the budget is spent, and the refined
 mesh's edges are set in image space (about ``edge_pixels`` pixels in the view
 that sees them largest, :func:`otsil.remesh.image_edge_length`), so the
 vertex count follows the views' resolution and the object's size in them.
@@ -51,6 +53,7 @@ __all__ = [
     "DEFAULT_PHASES",
     "carve_views",
     "refine_for_views",
+    "stalled",
 ]
 
 
@@ -115,7 +118,9 @@ class CarvingSchedule:
         projects longest.
     patience, min_delta : int, float
         A phase's pass (not the last phase's) ends when the mean IoU has not
-        risen by more than ``min_delta`` for ``patience`` iterations.
+        risen by more than ``min_delta`` for ``patience`` iterations; in a
+        phase that remeshes, comparing only the IoUs just after consecutive
+        remeshings (:func:`stalled`).
     clip : bool
         Project onto the visual hull's constraints: at every remeshing (a
         phase's refinement and its ``remesh_every``), and once more after the
@@ -328,7 +333,8 @@ def carve_views(
         The budget of steps over all phases.
     target_iou, patience, min_delta, save, callback, solver, transport_options, progress
         As in :func:`otsil.morph`, over the whole run (iterations numbered
-        across the phases); the stop rules apply to the last phase, and
+        across the phases); the stop rules apply to the last phase (its
+        ``patience`` read as :func:`stalled` reads it), and
         ``target_iou`` and ``callback`` to every phase.
     combine, combine_options
         The combination rule; ``combine_options["fill"]`` overrides every
@@ -399,19 +405,32 @@ def _run_phase(mesh, views, phase, budget, offset, last, schedule, keep, snapsho
     """One :func:`otsil.morph` run of ``phase``, numbering its iterations from ``offset``."""
     from otsil.morph import morph
 
+    wait = patience if last else schedule.patience
+    delta = min_delta if last else schedule.min_delta
+    # the phase's IoUs by iteration (morph's hook sees iteration 1 on), where remeshed
+    ious, starts = [float(np.mean(_view_ious(mesh, views)))], [0] if phase.remesh_every else None
+    faces, stall = [mesh.faces], [False]
+
     def hook(record, m):
         it = record.iteration + offset
         if keep(it):
             snapshots[it] = m.vertices
-        return callback is not None and bool(callback(replace(record, iteration=it), m))
+        if callback is not None and callback(replace(record, iteration=it), m):
+            return True
+        # the first record on new faces follows a remeshing (and its clip)
+        if starts is not None and m.faces is not faces[0] and not np.array_equal(m.faces, faces[0]):
+            starts.append(record.iteration)
+        faces[0] = m.faces
+        ious.append(record.iou)
+        reached = target_iou is not None and record.iou >= target_iou
+        stall[0] = wait is not None and not reached and stalled(ious, starts, wait, delta)
+        return stall[0]
 
-    return morph(
+    result = morph(
         mesh, list(views), strategy=_ESTIMATORS.get(phase.strategy, phase.strategy),
         strategy_options=phase.strategy_options,
         integrator="largesteps", integrator_options={"lr": phase.lr, "lambda_": phase.lambda_},
-        iterations=budget, normalize=False, target_iou=target_iou,
-        patience=patience if last else schedule.patience,
-        min_delta=min_delta if last else schedule.min_delta,
+        iterations=budget, normalize=False, target_iou=target_iou, patience=None,
         save=None, callback=hook, solver=solver, transport_options=transport_options,
         progress=progress, combine=combine,
         combine_options={"fill": phase.fill, **(combine_options or {})},
@@ -419,6 +438,42 @@ def _run_phase(mesh, views, phase, budget, offset, last, schedule, keep, snapsho
                              tuple(views) if schedule.clip else None, schedule.clip_cell)
         if phase.remesh_every else None,
     )  # fmt: skip
+    # the stall rule stops through the hook: say so as morph's own rule would
+    return replace(result, stopped="stalled") if stall[0] else result
+
+
+def stalled(
+    ious: Sequence[float], starts: Sequence[int] | None, patience: int, min_delta: float
+) -> bool:
+    """The plateau rule of a :class:`CarvingSchedule`'s phases: has the IoU stopped rising?
+
+    ``ious[i]`` is the phase's mean IoU after iteration i (``ious[0]`` its
+    start). Without remeshing (``starts`` None) this is the rule of
+    :class:`otsil.StopRule`: no rise of more than ``min_delta`` over the best
+    for ``patience`` iterations. A remeshing with the visual-hull clip moves
+    the iterate at once (the clip removes what lies outside the hull: the
+    IoU jumps) and the steps after it move it back towards the velocity's
+    balance (the IoU sags), so IoUs on the two sides of a remeshing, or at
+    different distances after one, are not comparable. With ``starts``, the
+    indices of the first IoU on each remeshed mesh (and 0), only those IoUs
+    are compared, and only when one arrives: the phase has stalled when the
+    last is ``patience`` or more iterations after the last of them that rose
+    by more than ``min_delta`` over the best before it.
+    """
+    if starts is None:
+        best, since = ious[0], 0
+        for value in ious[1:]:
+            best, since = (value, 0) if value > best + min_delta else (best, since + 1)
+        return since >= patience
+    now = len(ious) - 1
+    marks = sorted(i for i in starts if i <= now)
+    if not marks or marks[-1] != now:  # between remeshings the sag is not read
+        return False
+    best, at = ious[marks[0]], marks[0]
+    for i in marks[1:]:
+        if ious[i] > best + min_delta:
+            best, at = ious[i], i
+    return now - at >= patience
 
 
 def _view_ious(mesh: Mesh, views) -> tuple[float, ...]:

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
-from otsil import shapes
+from otsil import carving, shapes
 from otsil.camera import Camera
 from otsil.carving import (
     CarvingSchedule,
@@ -14,10 +16,11 @@ from otsil.carving import (
     carve_views,
     hull_occupancy,
     refine_for_views,
+    stalled,
 )
 from otsil.mesh import Mesh, normalize
 from otsil.metrics import iou
-from otsil.morph import morph
+from otsil.morph import IterationRecord, StopRule, morph
 from otsil.multiview import contour_force, growth_force, ring_cameras, signed_distance
 from otsil.quality import signed_volume
 from otsil.raster import rasterize
@@ -222,3 +225,62 @@ def test_a_clip_that_leaves_nothing_keeps_the_mesh():
     plain = refine_for_views(m, cams, 3.0)
     np.testing.assert_array_equal(r.faces, plain.faces)
     np.testing.assert_allclose(r.vertices, plain.vertices)
+
+
+def _records(ious):
+    return [IterationRecord(i, v, 0.0, 0, 0, {}) for i, v in enumerate(ious)]
+
+
+def _jump_and_sag(peaks: list[float], every: int = 10) -> tuple[list[float], list[int]]:
+    """IoUs that jump to each peak at a remeshing (every ``every`` iterations) and sag after it."""
+    ious, starts = [0.6], [0]
+    for top in peaks:
+        starts.append(len(ious))
+        ious += [top - 0.02 * j for j in range(every)]
+    return ious, starts
+
+
+def _first_stall(rule, n):
+    return next((k for k in range(1, n + 1) if rule(k)), None)
+
+
+def test_a_remesh_jump_and_sag_is_no_stall():
+    # remeshings (with the clip) at 1, 11, 21, 31, 41: the IoU jumps, then sags; the second
+    # lands lower than the first, the third higher. The best-ever rule of StopRule (the rule
+    # before) reads the sag after the first as a stall (patience 12, at iteration 13)
+    ious, starts = _jump_and_sag([0.80, 0.79, 0.82, 0.82, 0.82])
+    old = StopRule(patience=12, min_delta=1e-3)
+    assert _first_stall(lambda k: old._since_best(_records(ious[: k + 1])) >= 12, 50) == 13
+    # the IoUs just after the remeshings: 0.82 at 21 is a rise, none after it: stalled at 41
+    new = _first_stall(lambda k: stalled(ious[: k + 1], starts, 12, 1e-3), 50)
+    assert new == 41
+    # no rise at all after the first: stalled at the second remeshing after it
+    ious, starts = _jump_and_sag([0.80] * 5)
+    assert _first_stall(lambda k: stalled(ious[: k + 1], starts, 12, 1e-3), 50) == 21
+
+
+@given(st.lists(st.floats(0.0, 1.0), min_size=1, max_size=40), st.sampled_from([1e-4, 1e-2]))
+def test_without_remeshing_the_plateau_rule_is_the_stop_rules(ious, min_delta):
+    expected = StopRule(patience=3, min_delta=min_delta).reason(_records(ious), None)
+    assert stalled(ious, None, 3, min_delta) == (expected == "stalled")
+
+
+def test_a_remeshing_phase_is_not_stopped_by_its_remeshes(monkeypatch):
+    # a rise of 0.5 never comes (patience 2): without remeshing the phase stalls at iteration 2,
+    # remeshing after iterations 3 and 6 it is read at the first remeshed iterate, 4
+    _, views, _ = _puppet_views(2, 64)
+    ran = []
+    run = carving._run_phase
+
+    def logged(*args):
+        result = run(*args)
+        ran.append((result.history[-1].iteration, result.stopped))
+        return result
+
+    monkeypatch.setattr(carving, "_run_phase", logged)
+    for every, expected in ((3, (4, "stalled")), (None, (2, "stalled"))):
+        ran.clear()
+        phases = (Phase("a", "centroids", remesh_every=every, share=0.5), Phase("b", "centroids"))
+        schedule = CarvingSchedule(phases=phases, patience=2, min_delta=0.5, clip=False)
+        carve_views(normalize(shapes.sphere(2)), views, 12, schedule=schedule, save=None)
+        assert ran[0] == expected, (every, ran)
