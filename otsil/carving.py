@@ -8,14 +8,25 @@ transport leaves it short (thin parts, whose few pixels weigh little against
 the body's) or webbed (notches between parts). :class:`ContourTransport` is
 that velocity: faded centroids transport plus the contour force of
 :func:`otsil.multiview.contour_force`, an active contour per view whose
-direction is read off the mesh's own rendered silhouette; the ``"rim"`` rule
+direction is read off the mesh's own rendered silhouette, and the growth
+force of :func:`otsil.multiview.growth_force`, which pulls an outline along
+the whole length of a part it misses; the ``"rim"`` rule
 (:func:`otsil.multiview.combine_velocities`) keeps each view's part only on
 that view's outline. :func:`carve_views` runs the phases as successive
 :func:`otsil.morph` runs in one iteration budget, remeshing every few
 iterations after the first (faces stretched into a growing part are split
-again). Nothing is chosen per model: a phase ends when its mean IoU over the
-views has stopped rising (the :class:`otsil.StopRule` plateau, ``patience``
-and ``min_delta``) or its share of the budget is spent, and the refined
+again). Each remeshing, and a last one after the final iteration, first
+projects the mesh onto the visual hull's constraints (``CarvingSchedule.clip``):
+the mesh is rebuilt as the outline of the region it encloses inside the
+views' visual hull (:func:`otsil.untangle.rebuild`, :func:`hull_occupancy`).
+The velocities grow what is missing; the projection removes what no view
+allows, and with it any part of the surface turned inside out or crossing
+itself (a flattening sphere's layers pass through each other). Nothing is
+chosen per model: a phase ends when its mean IoU over the views has stopped
+rising (the :class:`otsil.StopRule` plateau, ``patience`` and
+``min_delta``; where a phase remeshes, between the IoUs just after consecutive
+remeshings: :func:`stalled`)
+or its share of the budget is spent, and the refined
 mesh's edges are set in image space (about ``edge_pixels`` pixels in the view
 that sees them largest, :func:`otsil.remesh.image_edge_length`), so the
 vertex count follows the views' resolution and the object's size in them.
@@ -42,6 +53,7 @@ __all__ = [
     "DEFAULT_PHASES",
     "carve_views",
     "refine_for_views",
+    "stalled",
 ]
 
 
@@ -81,13 +93,16 @@ class Phase:
 
 
 #: Find the shape on the start mesh; refine and pull the outlines onto the targets'
-#: (remeshing every 10 iterations); then the same at a smaller step, the transport
-#: always at full weight and the force doubled.
+#: and along the parts they miss (remeshing every 10 iterations); then the same at a
+#: smaller step, the transport always at full weight and the forces doubled. No groove
+#: filling after the shape phase: the visual-hull clip of :class:`CarvingSchedule`
+#: carves the concavities the views show, which the filling would lift back.
 DEFAULT_PHASES = (
     Phase("shape", "centroids", {"weights": "area"}, lr=0.3, share=0.3),
-    Phase("detail", "contour", {}, lr=0.1, lambda_=5.5, refine=True, remesh_every=10, share=0.4),
-    Phase("carve", "contour", {"fade": 0.0, "gain": 2.0}, lr=0.03, lambda_=5.5, fill=0.5,
-          refine=True, remesh_every=10),
+    Phase("detail", "contour", {"grow": 1.0}, lr=0.1, lambda_=5.5, fill=0.0, refine=True,
+          remesh_every=10, share=0.4),
+    Phase("carve", "contour", {"fade": 0.0, "gain": 2.0, "grow": 1.0}, lr=0.03, lambda_=5.5,
+          fill=0.0, refine=True, remesh_every=10),
 )  # fmt: skip
 
 
@@ -103,19 +118,38 @@ class CarvingSchedule:
         projects longest.
     patience, min_delta : int, float
         A phase's pass (not the last phase's) ends when the mean IoU has not
-        risen by more than ``min_delta`` for ``patience`` iterations.
+        risen by more than ``min_delta`` for ``patience`` iterations; in a
+        phase that remeshes, comparing only the IoUs just after consecutive
+        remeshings (:func:`stalled`).
+    clip : bool
+        Project onto the visual hull's constraints: at every remeshing (a
+        phase's refinement and its ``remesh_every``), and once more after the
+        last iteration on cells half as large, rebuild the mesh as the outline
+        of the region it encloses inside the views' visual hull
+        (:func:`refine_for_views` with ``clip_to``). No part of the result then
+        projects outside any view's mask, and no part of it is turned inside
+        out or crosses itself.
+    clip_cell : float
+        The clip's grid cell during the run, as a share of the median refined
+        edge length (the last projection uses half of it); a part thinner than
+        about a cell does not survive the rebuild.
     """
 
     phases: tuple[Phase, ...] = DEFAULT_PHASES
     edge_pixels: float = 3.0
     patience: int = 12
     min_delta: float = 1e-3
+    clip: bool = True
+    clip_cell: float = 1.0
 
     def __post_init__(self):
         if not self.phases:
             raise ValueError("a carving schedule needs at least one phase")
         if not (np.isfinite(self.edge_pixels) and self.edge_pixels > 0):
             raise ValueError(f"edge_pixels must be a positive number, got {self.edge_pixels!r}")
+        c = self.clip_cell
+        if isinstance(c, bool) or not (np.isfinite(c) and c > 0):
+            raise ValueError(f"clip_cell must be a positive number, got {self.clip_cell!r}")
         p = self.patience
         if isinstance(p, bool) or int(p) != p or p < 1:
             raise ValueError(f"patience must be a positive integer, got {self.patience!r}")
@@ -132,7 +166,7 @@ class CarvingSchedule:
 class ContourTransport:
     """A velocity estimator for one view: faded transport plus the contour force.
 
-    ``min(1, (1 − IoU) / fade) · transport + gain · force``, with the transport
+    ``min(1, (1 − IoU) / fade) · transport + gain · force + grow · growth``, with the transport
     that of the centroid strategy (:class:`otsil.strategies.Centroids`, masses
     ``weights``), the force :func:`otsil.multiview.contour_force` of the view's
     target (``reach`` pixels at most) and the IoU the view's own at the
@@ -152,6 +186,9 @@ class ContourTransport:
         0: the transport always at full weight.
     weights : {"area", "uniform"}
         The centroids' masses.
+    grow : float
+        Weight of :func:`otsil.multiview.growth_force` (0: off), which pulls the
+        outline along a missing part's whole length.
     """
 
     name: ClassVar[str] = "contour"
@@ -160,9 +197,10 @@ class ContourTransport:
     reach: float = 8.0
     fade: float = 0.2
     weights: str = "area"
+    grow: float = 0.0
 
     def __post_init__(self):
-        for name in ("gain", "reach", "fade"):
+        for name in ("gain", "reach", "fade", "grow"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a non-negative number, got {value!r}")
@@ -174,7 +212,7 @@ class ContourTransport:
         """The estimate of :class:`otsil.strategies.Centroids` with the force added."""
         from otsil.estimator import Target, VelocityEstimate
         from otsil.metrics import iou
-        from otsil.multiview import contour_force, signed_distance
+        from otsil.multiview import contour_force, growth_force, signed_distance
         from otsil.raster import rasterize_mask
         from otsil.strategies import Centroids
 
@@ -188,25 +226,82 @@ class ContourTransport:
         rendered = rasterize_mask(mesh, camera)
         weight = 1.0 if self.fade == 0 else min(1.0, (1.0 - iou(rendered, t.mask)) / self.fade)
         force = contour_force(mesh, camera, signed_distance(t.mask), self.reach, rendered=rendered)
+        velocity = weight * est.velocity + self.gain * force
+        if self.grow:
+            velocity = velocity + self.grow * growth_force(
+                mesh, camera, t.mask, self.reach, rendered=rendered
+            )
         seconds = dict(est.seconds)
         seconds["lift"] = seconds.get("lift", 0.0) + time.perf_counter() - t0
         return VelocityEstimate(
-            weight * est.velocity + self.gain * force, est.cost, est.n_samples, est.n_targets,
+            velocity, est.cost, est.n_samples, est.n_targets,
             seconds, est.transport, est.samples, est.warm_start,
         )  # fmt: skip
 
 
-def refine_for_views(mesh: Mesh, cameras: Sequence, edge_pixels: float) -> Mesh:
+def refine_for_views(
+    mesh: Mesh, cameras: Sequence, edge_pixels: float, *, clip_to=None, cell: float = 1.0
+) -> Mesh:
     """``mesh`` remeshed isotropically so its edges project to about ``edge_pixels`` pixels.
 
     The per-vertex target is the smallest over the cameras of
     :func:`otsil.remesh.image_edge_length`: the view that sees a part largest
-    sets its resolution.
+    sets its resolution. ``clip_to``: (camera, mask) pairs; the mesh is first
+    rebuilt as the outline of the region it encloses that lies inside their
+    visual hull (:func:`otsil.untangle.rebuild` with :func:`hull_occupancy`,
+    on cells of ``cell`` times the median target length), which also undoes
+    any part turned inside out or crossing itself. A rebuilt surface the
+    remesher refuses (marching cubes can leave a non-manifold edge where two
+    cells touch along an edge only), or a mesh enclosing no cell inside the
+    hull, is left as it was and remeshed.
     """
     from otsil.remesh import image_edge_length, remesh
 
-    lengths = np.min([image_edge_length(mesh, c, edge_pixels) for c in cameras], axis=0)
-    return remesh(mesh, lengths)
+    def lengths(m):
+        return np.min([image_edge_length(m, c, edge_pixels) for c in cameras], axis=0)
+
+    if clip_to is not None:
+        from otsil.untangle import rebuild
+
+        step = cell * float(np.median(lengths(mesh)))
+        try:
+            new = rebuild(mesh, step, occupancy=lambda p: hull_occupancy(clip_to, p, step))
+            return remesh(new, lengths(new))
+        except ValueError:  # nothing inside the hull, or a non-manifold edge: keep the mesh
+            pass
+    return remesh(mesh, lengths(mesh))
+
+
+def hull_occupancy(views: Sequence, points: np.ndarray, step: float) -> np.ndarray:
+    """How far inside the views' visual hull each point (N, 3) lies, as a value in [0, 1].
+
+    ``clip(½ + d / step, 0, 1)`` with d the smallest over the views of the
+    target mask's :func:`otsil.multiview.signed_distance` at the point's
+    projection (bilinear), turned into world units at the point's depth
+    (``Z / f`` per pixel): ½ on the hull's outline, rising to 1 within half
+    a ``step`` inside it and falling to 0 within half a step outside. A point
+    projecting outside a view's image is outside.
+    """
+    from scipy.ndimage import map_coordinates
+
+    from otsil.multiview import signed_distance
+
+    d = np.full(len(points), np.inf)
+    for camera, mask in views:
+        uv, _ = camera.project(points)
+        rows, cols = uv[:, 1] - 0.5, uv[:, 0] - 0.5
+        sdf = signed_distance(mask)
+        if not np.isfinite(sdf).all():  # an empty mask carves everything, a full one nothing
+            d = np.minimum(d, sdf.flat[0])
+            continue
+        seen = np.isfinite(uv).all(axis=1) & (rows >= 0) & (rows <= camera.height - 1)
+        seen &= (cols >= 0) & (cols <= camera.width - 1)
+        px = np.full(len(points), -np.inf)
+        px[seen] = map_coordinates(sdf, [rows[seen], cols[seen]], order=1)
+        per_pixel = (1.0 / camera.focal if camera.orthographic
+                     else camera.to_camera(points)[:, 2] / camera.focal)  # fmt: skip
+        d = np.minimum(d, px * per_pixel)
+    return np.clip(0.5 + d / step, 0.0, 1.0)
 
 
 def carve_views(
@@ -238,7 +333,8 @@ def carve_views(
         The budget of steps over all phases.
     target_iou, patience, min_delta, save, callback, solver, transport_options, progress
         As in :func:`otsil.morph`, over the whole run (iterations numbered
-        across the phases); the stop rules apply to the last phase, and
+        across the phases); the stop rules apply to the last phase (its
+        ``patience`` read as :func:`stalled` reads it), and
         ``target_iou`` and ``callback`` to every phase.
     combine, combine_options
         The combination rule; ``combine_options["fill"]`` overrides every
@@ -248,7 +344,11 @@ def carve_views(
     -------
     MorphResult
         One history over the phases (each phase's iteration 0 dropped after
-        the first); ``faces`` records the remeshings.
+        the first); ``faces`` records the remeshings. With
+        ``schedule.clip`` the result is the last iterate projected onto the
+        visual hull: the last record's IoUs, the last snapshot and the faces
+        recorded at the last iteration are the projected mesh's (the callback
+        saw the iterate before the projection).
     """
     from otsil.morph import MorphResult, _save_rule
 
@@ -264,7 +364,13 @@ def carve_views(
         if done >= end and result is not None:
             break
         if phase.refine and done > 0:
-            mesh = refine_for_views(mesh, cams, schedule.edge_pixels)
+            mesh = refine_for_views(
+                mesh,
+                cams,
+                schedule.edge_pixels,
+                clip_to=tuple(views) if schedule.clip else None,
+                cell=schedule.clip_cell,
+            )
             faces[done + 1] = mesh.faces
         result = _run_phase(mesh, views, phase, end - done, done, last, schedule, keep,
                             snapshots, callback, target_iou, patience, min_delta, solver,
@@ -277,6 +383,14 @@ def carve_views(
         startup += result.startup
         if stopped not in ("iterations", "stalled") or done >= iterations:
             break  # reached the target, stopped by the caller, diverged or failed
+    if schedule.clip and stopped in ("iterations", "stalled", "target_iou", "callback"):
+        # the last projection on a finer grid: it is the result
+        mesh = refine_for_views(
+            mesh, cams, schedule.edge_pixels, clip_to=tuple(views), cell=0.5 * schedule.clip_cell
+        )
+        scores = _view_ious(mesh, views)
+        history[-1] = replace(history[-1], iou=float(np.mean(scores)), view_iou=scores)
+        faces[history[-1].iteration] = mesh.faces
     snapshots[history[-1].iteration] = mesh.vertices
     first = result.views[0]
     return MorphResult(
@@ -291,25 +405,82 @@ def _run_phase(mesh, views, phase, budget, offset, last, schedule, keep, snapsho
     """One :func:`otsil.morph` run of ``phase``, numbering its iterations from ``offset``."""
     from otsil.morph import morph
 
+    wait = patience if last else schedule.patience
+    delta = min_delta if last else schedule.min_delta
+    # the phase's IoUs by iteration (morph's hook sees iteration 1 on), where remeshed
+    ious, starts = [float(np.mean(_view_ious(mesh, views)))], [0] if phase.remesh_every else None
+    faces, stall = [mesh.faces], [False]
+
     def hook(record, m):
         it = record.iteration + offset
         if keep(it):
             snapshots[it] = m.vertices
-        return callback is not None and bool(callback(replace(record, iteration=it), m))
+        if callback is not None and callback(replace(record, iteration=it), m):
+            return True
+        # the first record on new faces follows a remeshing (and its clip)
+        if starts is not None and m.faces is not faces[0] and not np.array_equal(m.faces, faces[0]):
+            starts.append(record.iteration)
+        faces[0] = m.faces
+        ious.append(record.iou)
+        reached = target_iou is not None and record.iou >= target_iou
+        stall[0] = wait is not None and not reached and stalled(ious, starts, wait, delta)
+        return stall[0]
 
-    return morph(
+    result = morph(
         mesh, list(views), strategy=_ESTIMATORS.get(phase.strategy, phase.strategy),
         strategy_options=phase.strategy_options,
         integrator="largesteps", integrator_options={"lr": phase.lr, "lambda_": phase.lambda_},
-        iterations=budget, normalize=False, target_iou=target_iou,
-        patience=patience if last else schedule.patience,
-        min_delta=min_delta if last else schedule.min_delta,
+        iterations=budget, normalize=False, target_iou=target_iou, patience=None,
         save=None, callback=hook, solver=solver, transport_options=transport_options,
         progress=progress, combine=combine,
         combine_options={"fill": phase.fill, **(combine_options or {})},
-        refine=_ViewRemesher(tuple(c for c, _ in views), schedule.edge_pixels, phase.remesh_every)
+        refine=_ViewRemesher(tuple(c for c, _ in views), schedule.edge_pixels, phase.remesh_every,
+                             tuple(views) if schedule.clip else None, schedule.clip_cell)
         if phase.remesh_every else None,
     )  # fmt: skip
+    # the stall rule stops through the hook: say so as morph's own rule would
+    return replace(result, stopped="stalled") if stall[0] else result
+
+
+def stalled(
+    ious: Sequence[float], starts: Sequence[int] | None, patience: int, min_delta: float
+) -> bool:
+    """The plateau rule of a :class:`CarvingSchedule`'s phases: has the IoU stopped rising?
+
+    ``ious[i]`` is the phase's mean IoU after iteration i (``ious[0]`` its
+    start). Without remeshing (``starts`` None) this is the rule of
+    :class:`otsil.StopRule`: no rise of more than ``min_delta`` over the best
+    for ``patience`` iterations. A remeshing with the visual-hull clip moves
+    the iterate at once (the clip removes what lies outside the hull: the
+    IoU jumps) and the steps after it move it back towards the velocity's
+    balance (the IoU sags), so IoUs on the two sides of a remeshing, or at
+    different distances after one, are not comparable. With ``starts``, the
+    indices of the first IoU on each remeshed mesh (and 0), only those IoUs
+    are compared, and only when one arrives: the phase has stalled when the
+    last is ``patience`` or more iterations after the last of them that rose
+    by more than ``min_delta`` over the best before it.
+    """
+    if starts is None:
+        best, since = ious[0], 0
+        for value in ious[1:]:
+            best, since = (value, 0) if value > best + min_delta else (best, since + 1)
+        return since >= patience
+    now = len(ious) - 1
+    marks = sorted(i for i in starts if i <= now)
+    if not marks or marks[-1] != now:  # between remeshings the sag is not read
+        return False
+    best, at = ious[marks[0]], marks[0]
+    for i in marks[1:]:
+        if ious[i] > best + min_delta:
+            best, at = ious[i], i
+    return now - at >= patience
+
+
+def _view_ious(mesh: Mesh, views) -> tuple[float, ...]:
+    from otsil.metrics import iou
+    from otsil.raster import rasterize_mask
+
+    return tuple(float(iou(rasterize_mask(mesh, c), m)) for c, m in views)
 
 
 #: Estimators of this module a :class:`Phase` may name besides :data:`otsil.STRATEGIES`.
@@ -323,9 +494,13 @@ class _ViewRemesher:
     cameras: tuple
     edge_pixels: float
     every: int
+    clip_to: tuple | None = None
+    cell: float = 1.0
 
     def __call__(self, record, mesh: Mesh) -> Mesh | None:
         it = record.iteration
         if it == 0 or it % self.every:
             return None
-        return refine_for_views(mesh, self.cameras, self.edge_pixels)
+        return refine_for_views(
+            mesh, self.cameras, self.edge_pixels, clip_to=self.clip_to, cell=self.cell
+        )

@@ -24,6 +24,7 @@ __all__ = [
     "rim_distance",
     "signed_distance",
     "contour_force",
+    "growth_force",
     "groove_fill",
     "vertex_normals",
     "combine_velocities",
@@ -471,17 +472,75 @@ def contour_force(
         return out
     depth = gaussian_filter(np.clip(signed_distance(rendered), -reach, reach), 1.0)
     gy, gx = np.gradient(depth)
-    uv, _ = camera.project(mesh.vertices)
-    h, w = sdf.shape
-    # pixel centres sit at half-integers: array index = position − 0.5
-    rows, cols = uv[:, 1] - 0.5, uv[:, 0] - 0.5
-    inside = np.isfinite(uv).all(axis=1) & (rows >= 0) & (rows <= h - 1)
-    inside &= (cols >= 0) & (cols <= w - 1)
-    at = [rows[inside], cols[inside]]
+    inside, at = _pixel_coordinates(mesh, camera, sdf.shape)
     s = map_coordinates(np.clip(sdf, -reach, reach), at, order=1)
     # outward: down the rendered silhouette's depth
     e = -np.column_stack([map_coordinates(g, at, order=1) for g in (gx, gy)])
     norm = np.linalg.norm(e, axis=1, keepdims=True)
     e = np.divide(e, norm, out=np.zeros_like(e), where=norm > 0)
     out[inside] = camera.backproject(mesh.vertices[inside], s[:, None] * e)
+    return out
+
+
+def _pixel_coordinates(mesh: Mesh, camera: Camera, shape) -> tuple[np.ndarray, list]:
+    """Which vertices project within the image's pixel centres, and their (row, column) indices.
+
+    For ``scipy.ndimage.map_coordinates``: pixel centres sit at half-integers,
+    so an array index is the position − 0.5.
+    """
+    uv, _ = camera.project(mesh.vertices)
+    h, w = shape
+    rows, cols = uv[:, 1] - 0.5, uv[:, 0] - 0.5
+    inside = np.isfinite(uv).all(axis=1) & (rows >= 0) & (rows <= h - 1)
+    inside &= (cols >= 0) & (cols <= w - 1)
+    return inside, [rows[inside], cols[inside]]
+
+
+def growth_force(
+    mesh: Mesh, camera: Camera, mask: np.ndarray, reach: float = 8.0, *, rendered=None
+) -> np.ndarray:
+    """Per-vertex velocity (V, 3) that grows the mesh's outline into the target pixels it misses.
+
+    Every target pixel the mesh's rendered silhouette does not cover is
+    assigned to its nearest covered pixel (Euclidean distance transform);
+    each covered pixel near the outline gets the mean of the offsets to the
+    pixels assigned to it (both sums lightly smoothed, σ = 1.5 pixels, so
+    the field reaches the vertices around that pixel), clipped to ``reach``
+    pixels. A vertex moves its projection by that field, read bilinearly,
+    lifted with the pseudo-inverse of the projection's Jacobian (as
+    :func:`contour_force`). Unlike the contour force, which is the target's
+    distance to its own outline and so at most half the width of a thin
+    part the mesh has not grown yet, this pulls an outline along the whole
+    length of the missing part: a wing missing beyond the mesh's shoulder
+    pulls the shoulder's outline towards the wing's tip. The ``"rim"`` rule
+    keeps it only on the view's outline. ``rendered``: the mesh's mask under
+    ``camera`` (rendered when None).
+    """
+    from scipy.ndimage import distance_transform_edt, gaussian_filter, map_coordinates
+
+    from otsil.raster import rasterize_mask
+
+    out = np.zeros_like(mesh.vertices)
+    rendered = rasterize_mask(mesh, camera) if rendered is None else rendered
+    missing = np.asarray(mask, dtype=bool) & ~rendered
+    if not rendered.any() or not missing.any():
+        return out
+    _, (ii, jj) = distance_transform_edt(~rendered, return_indices=True)
+    pi, pj = np.nonzero(missing)
+    qi, qj = ii[pi, pj], jj[pi, pj]
+    # sums of the offsets (rows, columns) and counts at the covered pixel each is assigned to
+    sums = np.zeros((3,) + rendered.shape)
+    np.add.at(sums, (0, qi, qj), pi - qi)
+    np.add.at(sums, (1, qi, qj), pj - qj)
+    np.add.at(sums, (2, qi, qj), 1.0)
+    sums = np.stack([gaussian_filter(a, 1.5) for a in sums])
+    count = sums[2]
+    field = np.divide(sums[:2], count, out=np.zeros_like(sums[:2]), where=count > 1e-3)
+    length = np.linalg.norm(field, axis=0)
+    field *= np.minimum(1.0, reach / np.maximum(length, 1e-12))
+    inside, at = _pixel_coordinates(mesh, camera, rendered.shape)
+    # image motion (u, v) = (columns, rows)
+    motion = np.column_stack([map_coordinates(field[1], at, order=1),
+                              map_coordinates(field[0], at, order=1)])  # fmt: skip
+    out[inside] = camera.backproject(mesh.vertices[inside], motion)
     return out
