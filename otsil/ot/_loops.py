@@ -421,8 +421,10 @@ def support_c_transform(pattern, s_range, t_range, src, tgt, p):
     return phi
 
 
-#: The compiled kernels, and about how long compiling them all takes (CPU seconds, more
-#: on a loaded machine).
+#: The compiled kernels a default transport calls, and about how long compiling them all
+#: takes (CPU seconds, more on a loaded machine). The first-use notice looks at these only:
+#: a kernel that only an option calls (:data:`OPTIONAL_KERNELS`) would otherwise never be
+#: cached by a default run and announce a compile at every start.
 KERNELS = (
     _row_counts,
     _row_of_entries,
@@ -437,8 +439,9 @@ KERNELS = (
     inverse,
     column_error,
     relaxed_columns,
-    support_c_transform,
 )
+#: Kernels of options that are off by default (``error_bound=True``).
+OPTIONAL_KERNELS = (support_c_transform,)
 COMPILE_SECONDS = 10.0
 
 announce_compile(KERNELS, COMPILE_SECONDS, sys.stderr)
