@@ -83,6 +83,7 @@ def one_run(source: str, target: str, config: str, cap: float, strip: bool) -> d
         "target": target,
         "config": config,
         "size": size,
+        "cap": cap,
         "iters": n,
         "stopped": "timeout" if cap_cb.hit else result.stopped,
         "iou": {str(k): float(iou[k]) for k in (50, 100, 200) if k <= n},
@@ -95,6 +96,7 @@ def one_run(source: str, target: str, config: str, cap: float, strip: bool) -> d
         "intersections": int(otsil.quality.count_self_intersections(mesh)),
         "small_faces": float(small_face_share(mesh)),
         "min_angle": [float(a) for a in angle_quantiles(mesh)],
+        "load": os.getloadavg()[0],  # the machine's 1-min load average at the end
     }
     if strip:
         _filmstrip(result, FILMSTRIPS / f"{source}-{target}.png")
@@ -131,22 +133,65 @@ def _fmt(v, digits=3):
 
 
 def table(rows: list[dict]) -> str:
+    """Every measure of every run, one row per run (rows of one source)."""
     head = (
-        "| source | target | config | IoU 50 | 100 | 200 | best | it → 0.9 | it → 0.95 | "
+        "| target | config | IoU 50 | 100 | 200 | best | it → 0.9 | it → 0.95 | "
         "CPU s/it | faces | self-int. | faces < 10% med. | min angle q10/q50 (°) | stop |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )
     lines = [head]
     for r in rows:
         iou = r["iou"]
         lines.append(
-            f"| {r['source']} | {r['target']} | {r['config']} | {_fmt(iou.get('50'))} | "
+            f"| {r['target']} | {r['config']} | {_fmt(iou.get('50'))} | "
             f"{_fmt(iou.get('100'))} | {_fmt(iou.get('200'))} | {_fmt(r['best'])} | "
             f"{_fmt(r['to90'])} | {_fmt(r['to95'])} | {r['cpu_per_it']:.3f} | {r['faces']} | "
             f"{r['intersections']} | {r['small_faces']:.4f} | "
             f"{r['min_angle'][0]:.1f} / {r['min_angle'][1]:.1f} | {r['stopped']} |"
         )
     return "\n".join(lines)
+
+
+def matrix(rows: list[dict], configs, targets) -> str:
+    """Best IoU of one source's runs, target × config (≥ 0.95 in bold, † capped)."""
+    have = [c for c in configs if any(r["config"] == c for r in rows)]
+    by = {(r["target"], r["config"]): r for r in rows}
+    lines = [
+        "| target | " + " | ".join(have) + " |",
+        "|---|" + "---:|" * len(have),
+    ]
+    for t in targets:
+        cells = []
+        for c in have:
+            r = by.get((t, c))
+            if r is None:
+                cells.append("")
+                continue
+            v = f"{r['best']:.3f}" + ("†" if r["stopped"] == "timeout" else "")
+            cells.append(f"**{v}**" if r["best"] >= 0.95 else v)
+        lines.append(f"| {t} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _setting(config: str) -> str:
+    return "512², 200 it." if config == "default" else "256², 100 it."
+
+
+def counts(rows: list[dict], source: str, config: str) -> str | None:
+    """One line: how many targets a source/config's best IoU takes to 0.95 and 0.93."""
+    got = [r for r in rows if r["source"] == source and r["config"] == config]
+    if not got:
+        return None
+    n95 = sum(r["best"] >= 0.95 for r in got)
+    n93 = sum(r["best"] >= 0.93 for r in got)
+    lo = min(got, key=lambda r: r["best"])
+    hi = max(got, key=lambda r: r["best"])
+    capped = sum(r["stopped"] == "timeout" for r in got)
+    return (
+        f"- {source}, `{config}` ({_setting(config)}): best IoU ≥ 0.95 on {n95}, ≥ 0.93 on "
+        f"{n93} of {len(got)} targets (lowest {lo['target']} {lo['best']:.3f}, highest "
+        f"{hi['target']} {hi['best']:.3f}" + (f"; {capped} capped)." if capped else ").")
+    )
 
 
 def main():
@@ -160,6 +205,7 @@ def main():
     ap.add_argument("--targets", default=None, help="comma-separated subset of targets")
     ap.add_argument("--json", type=Path, default=None, help="append each row here (JSON lines)")
     ap.add_argument("--from-json", default=None, help="only write the table from these files")
+    ap.add_argument("--note", default=None, help="a paragraph added to the table's caption")
     args = ap.parse_args()
     from otsil.targets import target_names
 
@@ -179,7 +225,10 @@ def main():
     t0 = time.perf_counter()
     if args.from_json:
         rows = [json.loads(line) for f in args.from_json.split(",") for line in open(f) if line]
-        targets = tuple(dict.fromkeys(r["target"] for r in rows))
+        seen = set(r["target"] for r in rows)
+        targets = tuple(t for t in target_names() if t in seen) + tuple(
+            dict.fromkeys(r["target"] for r in rows if r["target"] not in target_names())
+        )
         configs = tuple(dict.fromkeys(r["config"] for r in rows))
     else:
         rows = []
@@ -200,32 +249,55 @@ def main():
     write_section("hard-targets", body)
 
 
+def _caps(rows, old: bool, fallback: float) -> str:
+    """The caps the rows record (rows written before the field existed: ``fallback``)."""
+    caps = sorted({r.get("cap", fallback) for r in rows if (r["config"] != "default") == old})
+    return " / ".join(f"{c:.0f}" for c in caps) or f"{fallback:.0f}"
+
+
 def _summary(rows, configs, targets, wall, args) -> str:
+    sources = tuple(dict.fromkeys(r["source"] for r in rows))
+    loads = [r["load"] for r in rows if "load" in r]
+    load = (
+        f"1-min load average {min(loads):.1f}–{max(loads):.1f} at the end of the runs that "
+        "recorded it"
+        if loads
+        else "load not recorded"
+    )
     lines = [
         "## Hard targets (`bench_hard_targets`)",
         "",
-        f"{' and '.join(dict.fromkeys(r['source'] for r in rows))} into {len(targets)} "
-        "procedural targets of `otsil.targets` "
-        f"({', '.join(targets)}). Old strategies: 100 iterations at 256², no remeshing, "
-        f"a cap of {args.cap:.0f} CPU s per run; `default` (what `otsil.morph` does with no "
-        f"options: hybrid strategy, remeshing): 200 iterations at 512², a cap of "
-        f"{args.default_cap:.0f} CPU s. Caps are CPU time (the machine was shared), "
-        "a capped run is marked timeout with the figures it reached.",
-        "",
+        f"{' and '.join(sources)} into {len(targets)} procedural targets of `otsil.targets` "
+        f"({', '.join(targets)}). Old strategies (each with its own settings, Large Steps "
+        "λ 19): 100 iterations at 256², no remeshing, a cap of "
+        f"{_caps(rows, True, args.cap)} CPU s per run; `default` (what `otsil.morph` does with no "
+        "options: hybrid strategy, remeshing, λ 4): 200 iterations at 512², a cap of "
+        f"{_caps(rows, False, args.default_cap)} CPU s. Caps are CPU time of the run's "
+        "process (the machine has 2 cores shared with other jobs, every run under "
+        "`nice -n 10`, one at a time; "
+        f"{load}); a capped run is marked timeout (†) with the figures it reached.",
     ]
-    for source in SOURCES:
-        need = 0.95 if source == "sphere" else 0.93
-        best = [r for r in rows if r["source"] == source and r["config"] == "default"]
-        if best:
-            ok = sum(r["best"] >= need for r in best)
-            worst = min(best, key=lambda r: r["best"])
-            lines.append(
-                f"- {source}, default: best IoU ≥ {need} on {ok} of {len(best)} targets "
-                f"(lowest: {worst['target']} {worst['best']:.3f})."
-            )
+    if args.note:
+        lines += ["", args.note]
+    lines += ["", "### Targets reached, per source and config", ""]
+    order = ("default", *OLD)
+    configs = tuple(sorted(configs, key=lambda c: order.index(c) if c in order else 99))
+    for source in sources:
+        lines += [x for c in configs if (x := counts(rows, source, c))]
+    lines += [
+        "",
+        "### Best IoU, target × config",
+        "",
+        "Bold: ≥ 0.95 (the sphere's acceptance; the puppet's is 0.93). † capped.",
+    ]
+    for source in sources:
+        mine = [r for r in rows if r["source"] == source]
+        lines += ["", f"**{source}**", "", matrix(mine, configs, targets)]
+    for source in sources:
+        mine = [r for r in rows if r["source"] == source]
+        lines += ["", f"### Every run: {source}", "", table(mine)]
     if args.from_json:
         lines += ["", f"Rows read from {args.from_json} (the runs' own commands: see docs)."]
-    lines += ["", table(rows)]
     return "\n".join(lines)
 
 
