@@ -3,7 +3,7 @@
 Sphere and puppet into each target of :mod:`otsil.targets`. Every strategy
 runs 100 iterations at 256² with its own settings and no remeshing (the
 morph as it was before the default changed); the default of
-:func:`otsil.morph` runs 200 iterations at 512². Each run is capped in wall
+:func:`otsil.morph` runs 200 iterations at 512². Each run is capped in CPU
 time (reported as "timeout", with the figures reached until then). The table
 gives the IoU at 50/100/200, the best IoU, the first iteration reaching 0.9
 and 0.95, CPU seconds per iteration, and the :func:`otsil.quality.mesh_quality`
@@ -273,9 +273,8 @@ def _summary(rows, configs, targets, wall, args) -> str:
         f"{_caps(rows, True, args.cap)} CPU s per run; `default` (what `otsil.morph` does with no "
         "options: hybrid strategy, remeshing, λ 4): 200 iterations at 512², a cap of "
         f"{_caps(rows, False, args.default_cap)} CPU s. Caps are CPU time of the run's "
-        "process (the machine has 2 cores shared with other jobs, every run under "
-        "`nice -n 10`, one at a time; "
-        f"{load}); a capped run is marked timeout (†) with the figures it reached.",
+        f"process (the machine has 2 cores shared with other jobs; {load}); a capped run "
+        "is marked timeout (†) with the figures it reached.",
     ]
     if args.note:
         lines += ["", args.note]
