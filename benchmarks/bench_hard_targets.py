@@ -256,7 +256,8 @@ def _caps(rows, old: bool, fallback: float) -> str:
 
 
 def _summary(rows, configs, targets, wall, args) -> str:
-    sources = tuple(dict.fromkeys(r["source"] for r in rows))
+    seen = tuple(dict.fromkeys(r["source"] for r in rows))
+    sources = tuple(s for s in SOURCES if s in seen) + tuple(s for s in seen if s not in SOURCES)
     loads = [r["load"] for r in rows if "load" in r]
     load = (
         f"1-min load average {min(loads):.1f}–{max(loads):.1f} at the end of the runs that "
