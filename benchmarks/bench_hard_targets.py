@@ -205,7 +205,7 @@ def main():
     ap.add_argument("--targets", default=None, help="comma-separated subset of targets")
     ap.add_argument("--json", type=Path, default=None, help="append each row here (JSON lines)")
     ap.add_argument("--from-json", default=None, help="only write the table from these files")
-    ap.add_argument("--note", default=None, help="a paragraph added to the table's caption")
+    ap.add_argument("--note", type=Path, default=None, help="a file whose text ends the caption")
     args = ap.parse_args()
     from otsil.targets import target_names
 
@@ -278,7 +278,7 @@ def _summary(rows, configs, targets, wall, args) -> str:
         "is marked timeout (†) with the figures it reached.",
     ]
     if args.note:
-        lines += ["", args.note]
+        lines += ["", args.note.read_text().strip()]
     lines += ["", "### Targets reached, per source and config", ""]
     order = ("default", *OLD)
     configs = tuple(sorted(configs, key=lambda c: order.index(c) if c in order else 99))
