@@ -32,7 +32,14 @@ converge slowly there and say so (``converged=False``).
 
 Coarse levels only prepare the finer ones: they stop at ``inner_tol``, or
 once their error stalls (``inner_stall``), leaving a smooth residual that the
-next level removes faster than the coarse one would.
+next level removes faster than the coarse one would. For the same reason the
+ε stage just before the final one is skipped when it would be solved on the
+final stage's own grid levels (``prepare_final``): the final stage is refined
+from the last coarser level directly at its ε, on a narrower support.
+
+On request (``error_bound``) the result carries ``cost_error_bound``, an
+upper bound on ``cost − W_p^p`` from a dual feasible pair built from the
+final target potential (its c-transform over the final support's point pairs).
 
 A warm start (the deformation loop solves a moved source against the same
 target) reuses the target's pyramid and its cells' variances. Its potentials
@@ -83,10 +90,12 @@ class MultiscaleOptions:
     inner_tol: float = 3e-3
     inner_iter: int = 300
     inner_stall: float = 0.1
-    omega: float = 1.6
+    omega: float = 1.5
     target_cell: float | None = None
     relative_blur: float = 0.0
     source_cell: float = 0.0
+    prepare_final: bool = False
+    error_bound: bool = False
 
     def __post_init__(self):
         for name in ("tol", "blur", "cell") + (("truncate",) if self.truncate is not None else ()):
@@ -475,6 +484,13 @@ class _LevelState:
         )
 
 
+def _prepares_last(stage: _Stage, nxt: _Stage) -> bool:
+    """Whether ``stage`` is the one before the schedule's last, on the grid level where the
+    last is solved on both sides (a source that goes on down to finer cells alone starts
+    from the plan solved on that level, which skipping would leave unsolved)."""
+    return nxt.last and stage.level == nxt.t_final == nxt.s_final
+
+
 def _descend(st: _LevelState, stage: _Stage, final: bool, pyr, p: int, truncate: float):
     """Refine ``st`` in place down to the levels of ``stage`` (``pyr = (src, tgt)``).
 
@@ -566,7 +582,9 @@ def solve_multiscale(
             the finer level removes that smooth residual faster.
         omega : float
             Over-relaxation of the target scaling, in [1, 2) (1: plain Sinkhorn);
-            it drops to 1 at a level as soon as the error grows.
+            it drops to 1 at a level as soon as the error grows. Default 1.5,
+            whose update ``v (v̂/v)^1.5`` takes a square root per column
+            instead of a power, the costliest vector operation of a sweep.
         target_cell : float, optional
             At the final ε (p = 2) the target stays binned on its coarsest grid
             level with cells of at most this size in pixels, and only the source
@@ -597,6 +615,31 @@ def solve_multiscale(
             a translation per cell, leaving out the variance term's gradient,
             which would pull a cell's points together (so they are not the
             gradient of the reported cost, nor the returned plan's barycentres).
+        prepare_final : bool
+            Solve the ε-scaling stage just before the final ε when it lies on
+            the grid level of the final stage, source and target (True), or
+            skip it (False, the default): the final stage is then refined
+            from the last coarser level and solved at its ε directly. Such a
+            stage only prepares the final one on the same grid, at the price
+            of its own sweeps on the finest kernel, while the coarser level's
+            potentials, carried down at the final ε, start the final stage
+            about as close to its solution and on a narrower support. A stage
+            that ``relative_blur`` makes final is never skipped, nor one
+            before a final stage whose source goes on down alone
+            (``source_cell`` finer than the target's final cells), which
+            starts from the plan solved on that level.
+        error_bound : bool
+            Also compute ``cost_error_bound``, an upper bound on ``cost − W_p^p``
+            (an extra pass over the final support's point pairs): the reported
+            cost minus the dual value ``Σ a_i φ_i + Σ b_j ψ_j`` of the final
+            target potential ``ψ`` (extended to the target's points by its
+            first-order Taylor expansion in each cell, as in the refinement)
+            and its c-transform ``φ_i = min_j (|x_i − y_j|^p − ψ_j)``. Such a
+            pair is dual feasible, so its value is at most W_p^p (the dual of
+            Eq. 3) whenever each minimum is attained within the final support,
+            which the truncation is built to keep. The cost may also lie
+            below W_p^p, by as much as the target marginal's ``error`` allows;
+            that side is not bounded.
 
     Returns
     -------
@@ -605,7 +648,8 @@ def solve_multiscale(
         error of its target marginal, ``converged`` whether ``error ≤ tol``,
         ``iterations`` the total number of Sinkhorn updates over all levels,
         ``levels`` the number of grid levels (source, target) solved on, ``epsilon`` the final
-        ε, ``state`` a :class:`MultiscaleState`.
+        ε, ``state`` a :class:`MultiscaleState`, ``cost_error_bound`` the bound of
+        ``error_bound`` (None unless asked for).
 
     Examples
     --------
@@ -648,9 +692,12 @@ def solve_multiscale_with(
     st = _LevelState(top, top, _dense_support(xc, yc, p), np.zeros(len(xc)), np.zeros(len(yc)))
     g_levels: list = [None] * (top + 1)
     iters, solved, w_est = 0, set(), 0.0  # w_est: W_p of the latest plan, for relative_blur
-    for stage in _schedule(diameter, target.sizes, p, options):
+    stages = _schedule(diameter, target.sizes, p, options)
+    for k, stage in enumerate(stages):
         # 1. is this the final ε? the schedule's last, or fine enough relative to W_p
         final = stage.last or stage.sigma <= options.relative_blur * w_est
+        if not (final or options.prepare_final) and _prepares_last(stage, stages[k + 1]):
+            continue
         # 2. go down the pyramid to the levels this ε is solved on
         _descend(st, stage, final, pyr, p, truncate)
         # 3. Sinkhorn at this ε: coarse levels only prepare the next, to inner_tol
@@ -672,6 +719,7 @@ def solve_multiscale_with(
             w_est = _dot(st.data, st.sup.cost) ** (1 / p)
     state = MultiscaleState(y=y, b=b, p=p, eps=stage.eps, target=target, g_levels=g_levels)
     out = _finish(st, src, target, (x, y, p), return_plan)
+    bound = _cost_error_bound(st, src, target, p, out["cost"]) if options.error_bound else None
     return TransportResult(
         **out,
         p=p,
@@ -683,6 +731,7 @@ def solve_multiscale_with(
         state=state,
         epsilon=stage.eps,
         levels=len(solved),
+        cost_error_bound=bound,
     )
 
 
@@ -714,11 +763,46 @@ def _reusable_target(ws, y, b, cell) -> _Target | None:
     return ws.target
 
 
-def _cells(pyramid: _Pyramid, level: int):
-    """Which cell of ``level`` each point is in, and each cell's ``Σ a_i |x_i − x_cell|²``."""
+def _point_ranges(pyramid: _Pyramid, level: int) -> np.ndarray:
+    """The points of each cell of ``level`` as a pointer: cell k holds ``[ptr[k], ptr[k+1])``."""
     ptr = np.arange(len(pyramid.levels[level].x) + 1)
     for lv in range(level, 0, -1):
         ptr = pyramid.levels[lv].child_ptr[ptr]
+    return ptr
+
+
+def _cost_error_bound(st: _LevelState, src: _Pyramid, target: _Target, p: int, cost: float):
+    """``cost`` minus a dual lower bound on W_p^p (see ``error_bound`` of :func:`solve_multiscale`).
+
+    The target potential on the points is the final level's, expanded to first
+    order around each cell's centroid with the final plan's slope; its
+    c-transform is taken over the target points of the cells paired with each
+    source point's cell on the final support.
+    """
+    tgt = target.pyramid
+    y = tgt.levels[0].x
+    psi = st.g
+    if st.t_level:
+        ys = tgt.levels[st.t_level].x
+        _, sy = _slopes(st.sup, st.sup.matrix(st.data), src.levels[st.s_level].x, ys, p)
+        cell, _ = target.cells_of(st.t_level)
+        psi = st.g[cell] + np.einsum("ij,ij->i", _rows(sy, cell), y - _rows(ys, cell))
+    phi = _loops.support_c_transform(
+        (st.sup.indptr, st.sup.indices),
+        _point_ranges(src, st.s_level),
+        _point_ranges(tgt, st.t_level),
+        tuple(_columns(src.levels[0].x)),
+        (*_columns(y), psi),
+        p,
+    )
+    a = src.levels[0].a
+    dual = _dot(a, np.where(a > 0, phi, 0.0)) + _dot(tgt.levels[0].a, psi)
+    return max(cost - dual, 0.0)
+
+
+def _cells(pyramid: _Pyramid, level: int):
+    """Which cell of ``level`` each point is in, and each cell's ``Σ a_i |x_i − x_cell|²``."""
+    ptr = _point_ranges(pyramid, level)
     cell = segment_ids(ptr)
     pts = pyramid.levels[0]
     dev = pts.x - _rows(pyramid.levels[level].x, cell)
