@@ -19,7 +19,7 @@ DEMO = dict(
     iterations=100,
     resolution=256,
     save=10,
-    patience=10,
+    patience=15,
     min_delta=1e-3,
 )
 
