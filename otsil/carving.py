@@ -461,10 +461,9 @@ def stalled(
     by more than ``min_delta`` over the best before it.
     """
     if starts is None:
-        best, since = ious[0], 0
-        for value in ious[1:]:
-            best, since = (value, 0) if value > best + min_delta else (best, since + 1)
-        return since >= patience
+        from otsil.morph import iterations_since_best
+
+        return iterations_since_best(ious, min_delta) >= patience
     now = len(ious) - 1
     marks = sorted(i for i in starts if i <= now)
     if not marks or marks[-1] != now:  # between remeshings the sag is not read

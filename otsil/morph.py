@@ -34,6 +34,7 @@ __all__ = [
     "Refiner",
     "StopRule",
     "StepEstimate",
+    "iterations_since_best",
     "Estimation",
     "dump_iteration",
     "first_estimate",
@@ -282,10 +283,17 @@ class StopRule:
         return None
 
     def _since_best(self, history: Sequence[IterationRecord]) -> int:
-        best, since = history[0].iou, 0
-        for r in history[1:]:
-            best, since = (r.iou, 0) if r.iou > best + self.min_delta else (best, since + 1)
-        return since
+        return iterations_since_best([r.iou for r in history], self.min_delta)
+
+
+def iterations_since_best(ious: Sequence[float], min_delta: float) -> int:
+    """Iterations since the IoU last rose by more than ``min_delta`` over the best
+    before it (``ious[0]`` is the start): the count :class:`StopRule`'s patience is
+    compared with."""
+    best, since = ious[0], 0
+    for value in ious[1:]:
+        best, since = (value, 0) if value > best + min_delta else (best, since + 1)
+    return since
 
 
 @dataclass(frozen=True, eq=False)
