@@ -5,9 +5,10 @@ morphed into 8 calibrated ring views at 256² (elevation 10°) for at most 150
 iterations by :func:`otsil.morph` with every default (the phases of
 :mod:`otsil.carving`: find the shape, pull the outlines onto the targets and
 along the parts they miss with remeshing, carve; every remeshing and the end
-clipped to the visual hull) and, in the same process unless ``--no-old``, by the old
-default (centroids, Large Steps λ 19 and lr 0.3 throughout, which
-``strategy_options={"weights": "uniform"}`` keeps). Both are scored on 6
+projected onto the views' silhouettes: cut by the visual hull, and grown by the
+hull's cells on the target pixels left uncovered) and, in the same process
+unless ``--no-old``, by the old default (centroids, Large Steps λ 19 and lr
+0.3 throughout, which ``strategy_options={"weights": "uniform"}`` keeps). Both are scored on 6
 held-out views (25° elevation, azimuths 15°, 75°, …, none a training view) by
 the mean IoU against the true model's silhouettes; the anchor is the visual
 hull of the same 8 masks (``otsil.visual_hull``, 192³ voxels). Each morph's
@@ -20,9 +21,9 @@ somewhere). CPU seconds are
 so compare the two rows of a model, not the seconds across runs.
 
 Run from the repository root with ``OTSIL_DATA_DIR`` set:
-``python benchmarks/bench_multiview.py [--models armadillo lucy] [--iters 150]
-[--no-old] [--no-write]``; ``--figure PATH`` writes the held-out view of truth,
-hull and the morphs.
+``python benchmarks/bench_multiview.py [--models spot armadillo lucy igea]
+[--iters 150] [--no-old] [--no-write]`` (any model of ``otsil.data.MODELS``);
+``--figure PATH`` writes the held-out view of truth, hull and the morphs.
 """
 
 from __future__ import annotations
@@ -107,7 +108,7 @@ def bench(model: str, iters: int, old: bool = True):
     rows.append({"method": "visual hull", "held_out_iou": held_out_iou(hull, truth, test),
                  "cpu_s": time.process_time() - c})  # fmt: skip
     print(model, rows[-1], flush=True)
-    row, meshes["default"] = _run("default (find, grow, carve; clipped)", truth, views, test,
+    row, meshes["default"] = _run("default (find, grow, carve; projected)", truth, views, test,
                                   iterations=iters)  # fmt: skip
     rows.append(row)
     print(model, row, flush=True)
@@ -172,7 +173,14 @@ def figure(meshes_by_model, path):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--models", nargs="+", default=["armadillo", "lucy"])
+    ap.add_argument(
+        "--models",
+        nargs="+",
+        default=["armadillo", "lucy"],
+        choices=list(data.MODELS),
+        metavar="MODEL",
+        help=f"models to run, of {', '.join(data.MODELS)}",
+    )
     ap.add_argument("--iters", type=int, default=150)
     ap.add_argument("--no-old", action="store_true", help="skip the old default's rows")
     ap.add_argument("--no-write", action="store_true", help="print only, leave RESULTS.md")
@@ -180,7 +188,7 @@ def main(argv=None) -> int:
     ap.add_argument("--figure", help="write the held-out view of each model's meshes here")
     args = ap.parse_args(argv)
     if not os.environ.get("OTSIL_DATA_DIR"):
-        ap.error("set OTSIL_DATA_DIR to the folder with the models (armadillo.obj, lucy.obj)")
+        ap.error("set OTSIL_DATA_DIR to the folder with the models (armadillo.obj, lucy.obj, ...)")
     results, meshes = {}, {}
     load0 = os.getloadavg()[0]
     for model in args.models:

@@ -53,6 +53,10 @@ __all__ = [
     "DEFAULT_PHASES",
     "carve_views",
     "refine_for_views",
+    "project_to_views",
+    "cover_views",
+    "hull_bounds",
+    "hull_occupancy",
     "stalled",
 ]
 
@@ -133,6 +137,11 @@ class CarvingSchedule:
         The clip's grid cell during the run, as a share of the median refined
         edge length (the last projection uses half of it); a part thinner than
         about a cell does not survive the rebuild.
+    cover : bool
+        With ``clip``, also grow each projection onto the target pixels it
+        leaves uncovered (:func:`cover_views`): the hull's cells on those rays
+        are added, so the surface meets both silhouette constraints, inside
+        every mask and covering it.
     """
 
     phases: tuple[Phase, ...] = DEFAULT_PHASES
@@ -141,6 +150,7 @@ class CarvingSchedule:
     min_delta: float = 1e-3
     clip: bool = True
     clip_cell: float = 1.0
+    cover: bool = True
 
     def __post_init__(self):
         if not self.phases:
@@ -240,17 +250,22 @@ class ContourTransport:
 
 
 def refine_for_views(
-    mesh: Mesh, cameras: Sequence, edge_pixels: float, *, clip_to=None, cell: float = 1.0
+    mesh: Mesh,
+    cameras: Sequence,
+    edge_pixels: float,
+    *,
+    clip_to=None,
+    cell: float = 1.0,
+    cover: bool = False,
 ) -> Mesh:
     """``mesh`` remeshed isotropically so its edges project to about ``edge_pixels`` pixels.
 
     The per-vertex target is the smallest over the cameras of
     :func:`otsil.remesh.image_edge_length`: the view that sees a part largest
     sets its resolution. ``clip_to``: (camera, mask) pairs; the mesh is first
-    rebuilt as the outline of the region it encloses that lies inside their
-    visual hull (:func:`otsil.untangle.rebuild` with :func:`hull_occupancy`,
-    on cells of ``cell`` times the median target length), which also undoes
-    any part turned inside out or crossing itself. A rebuilt surface the
+    projected onto their silhouettes (:func:`project_to_views`, on cells of
+    ``cell`` times the median target length, with ``cover``), which also
+    undoes any part turned inside out or crossing itself. A rebuilt surface the
     remesher refuses (marching cubes can leave a non-manifold edge where two
     cells touch along an edge only), or a mesh enclosing no cell inside the
     hull, is left as it was and remeshed.
@@ -261,15 +276,99 @@ def refine_for_views(
         return np.min([image_edge_length(m, c, edge_pixels) for c in cameras], axis=0)
 
     if clip_to is not None:
-        from otsil.untangle import rebuild
-
         step = cell * float(np.median(lengths(mesh)))
         try:
-            new = rebuild(mesh, step, occupancy=lambda p: hull_occupancy(clip_to, p, step))
+            new = project_to_views(mesh, clip_to, step, cover=cover)
             return remesh(new, lengths(new))
         except ValueError:  # nothing inside the hull, or a non-manifold edge: keep the mesh
             pass
     return remesh(mesh, lengths(mesh))
+
+
+def project_to_views(mesh: Mesh, views: Sequence, step: float, *, cover: bool = True) -> Mesh:
+    """A closed surface inside the views' visual hull, from the region ``mesh`` encloses.
+
+    The region ``mesh`` encloses, cut by the visual hull of ``views`` ((camera,
+    mask) pairs): :func:`otsil.untangle.region_field` with
+    :func:`hull_occupancy` on a grid of cell size ``step``, its largest part.
+    No part of it then projects outside any view's mask (the hull's
+    constraint: what no view allows is removed). With ``cover``, the other
+    silhouette constraint too (:func:`cover_views`): every target pixel the
+    cut region leaves uncovered gets the hull's cells on its ray, so the
+    outline covers the masks as well as it stays inside them. Returns the
+    outline (:func:`otsil.untangle.outline`; remesh it, marching cubes'
+    triangles are uneven).
+
+    Raises
+    ------
+    ValueError
+        If the region has no cell inside the hull (make ``step`` smaller).
+    """
+    from otsil.untangle import outline, region_field
+
+    bounds = hull_bounds(views, mesh) if cover else None
+    grid = region_field(mesh, step, lambda p: hull_occupancy(views, p, step), bounds)
+    if cover:
+        grid = cover_views(grid, views, outline(grid))
+    return outline(grid)
+
+
+def hull_bounds(views: Sequence, mesh: Mesh, cells: int = 48):
+    """A box (two corners (3,)) holding the views' visual hull near ``mesh``, or None.
+
+    The views' :func:`hull_occupancy` on a coarse grid (``cells`` a side) over
+    the mesh's bounding box grown to three times its size about its centre;
+    the box of the cells that are not outside, one cell wider. None when all
+    are outside.
+    """
+    from otsil.untangle import WindingGrid, cell_centres
+
+    lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
+    size = float(np.max(hi - lo))
+    step = 3.0 * size / cells
+    origin = 0.5 * (lo + hi) - 1.5 * size
+    centres = cell_centres(WindingGrid(np.empty((cells,) * 3), origin, step))
+    kept = centres[hull_occupancy(views, centres, step) > 0]
+    if not len(kept):
+        return None
+    return kept.min(axis=0) - step, kept.max(axis=0) + step
+
+
+def cover_views(grid, views: Sequence, surface: Mesh):
+    """A region field (:func:`otsil.untangle.region_field`) grown onto the views' uncovered pixels.
+
+    ``surface`` is the field's outline. In each view, the target pixels its
+    silhouette does not cover are the misses; a cell whose centre projects
+    onto a miss of any view takes the larger of its value and its
+    :func:`hull_occupancy` (so only cells inside the hull are added, up to
+    the whole hull on that ray), and the largest connected part is kept. A
+    region that misses a thin part of a view (a wing the morph grew at the
+    wrong depth, which the hull's cut removed) gets the hull's part there.
+    Returns a new :class:`otsil.untangle.WindingGrid`.
+    """
+    from otsil.raster import rasterize_mask
+    from otsil.untangle import WindingGrid, cell_centres, keep_largest
+
+    centres = cell_centres(grid)
+    wanted = np.zeros(len(centres), dtype=bool)
+    for camera, mask in views:
+        miss = np.asarray(mask, dtype=bool) & ~rasterize_mask(surface, camera)
+        if not miss.any():
+            continue
+        uv = _project_in_front(camera, centres)
+        with np.errstate(invalid="ignore"):
+            j, i = np.floor(uv[:, 0]), np.floor(uv[:, 1])
+        seen = np.isfinite(uv).all(axis=1) & (i >= 0) & (i < camera.height)
+        seen &= (j >= 0) & (j < camera.width)
+        hit = np.flatnonzero(seen)
+        wanted[hit[miss[i[hit].astype(np.int64), j[hit].astype(np.int64)]]] = True
+    cells = np.flatnonzero(wanted)
+    field = grid.values.copy()
+    field.flat[cells] = np.maximum(
+        field.flat[cells], hull_occupancy(views, centres[cells], grid.step)
+    )
+    keep_largest(field)
+    return WindingGrid(field, grid.origin, grid.step)
 
 
 def hull_occupancy(views: Sequence, points: np.ndarray, step: float) -> np.ndarray:
@@ -280,7 +379,7 @@ def hull_occupancy(views: Sequence, points: np.ndarray, step: float) -> np.ndarr
     projection (bilinear), turned into world units at the point's depth
     (``Z / f`` per pixel): ½ on the hull's outline, rising to 1 within half
     a ``step`` inside it and falling to 0 within half a step outside. A point
-    projecting outside a view's image is outside.
+    projecting outside a view's image, or lying behind its camera, is outside.
     """
     from scipy.ndimage import map_coordinates
 
@@ -288,7 +387,7 @@ def hull_occupancy(views: Sequence, points: np.ndarray, step: float) -> np.ndarr
 
     d = np.full(len(points), np.inf)
     for camera, mask in views:
-        uv, _ = camera.project(points)
+        uv = _project_in_front(camera, points)
         rows, cols = uv[:, 1] - 0.5, uv[:, 0] - 0.5
         sdf = signed_distance(mask)
         if not np.isfinite(sdf).all():  # an empty mask carves everything, a full one nothing
@@ -297,11 +396,21 @@ def hull_occupancy(views: Sequence, points: np.ndarray, step: float) -> np.ndarr
         seen = np.isfinite(uv).all(axis=1) & (rows >= 0) & (rows <= camera.height - 1)
         seen &= (cols >= 0) & (cols <= camera.width - 1)
         px = np.full(len(points), -np.inf)
-        px[seen] = map_coordinates(sdf, [rows[seen], cols[seen]], order=1)
         per_pixel = (1.0 / camera.focal if camera.orthographic
-                     else camera.to_camera(points)[:, 2] / camera.focal)  # fmt: skip
-        d = np.minimum(d, px * per_pixel)
+                     else camera.to_camera(points[seen])[:, 2] / camera.focal)  # fmt: skip
+        px[seen] = map_coordinates(sdf, [rows[seen], cols[seen]], order=1) * per_pixel
+        d = np.minimum(d, px)
     return np.clip(0.5 + d / step, 0.0, 1.0)
+
+
+def _project_in_front(camera, points: np.ndarray) -> np.ndarray:
+    """Pixel positions (N, 2) of ``points``, NaN for those at or behind a perspective camera."""
+    if camera.orthographic:
+        return camera.project(points)[0]
+    uv = np.full((len(points), 2), np.nan)
+    front = camera.to_camera(points)[:, 2] > camera.near
+    uv[front] = camera.project(points[front])[0]
+    return uv
 
 
 def carve_views(
@@ -370,6 +479,7 @@ def carve_views(
                 schedule.edge_pixels,
                 clip_to=tuple(views) if schedule.clip else None,
                 cell=schedule.clip_cell,
+                cover=schedule.cover,
             )
             faces[done + 1] = mesh.faces
         result = _run_phase(mesh, views, phase, end - done, done, last, schedule, keep,
@@ -386,7 +496,12 @@ def carve_views(
     if schedule.clip and stopped in ("iterations", "stalled", "target_iou", "callback"):
         # the last projection on a finer grid: it is the result
         mesh = refine_for_views(
-            mesh, cams, schedule.edge_pixels, clip_to=tuple(views), cell=0.5 * schedule.clip_cell
+            mesh,
+            cams,
+            schedule.edge_pixels,
+            clip_to=tuple(views),
+            cell=0.5 * schedule.clip_cell,
+            cover=schedule.cover,
         )
         scores = _view_ious(mesh, views)
         history[-1] = replace(history[-1], iou=float(np.mean(scores)), view_iou=scores)
@@ -435,7 +550,8 @@ def _run_phase(mesh, views, phase, budget, offset, last, schedule, keep, snapsho
         progress=progress, combine=combine,
         combine_options={"fill": phase.fill, **(combine_options or {})},
         refine=_ViewRemesher(tuple(c for c, _ in views), schedule.edge_pixels, phase.remesh_every,
-                             tuple(views) if schedule.clip else None, schedule.clip_cell)
+                             tuple(views) if schedule.clip else None, schedule.clip_cell,
+                             schedule.cover)
         if phase.remesh_every else None,
     )  # fmt: skip
     # the stall rule stops through the hook: say so as morph's own rule would
@@ -495,11 +611,17 @@ class _ViewRemesher:
     every: int
     clip_to: tuple | None = None
     cell: float = 1.0
+    cover: bool = False
 
     def __call__(self, record, mesh: Mesh) -> Mesh | None:
         it = record.iteration
         if it == 0 or it % self.every:
             return None
         return refine_for_views(
-            mesh, self.cameras, self.edge_pixels, clip_to=self.clip_to, cell=self.cell
+            mesh,
+            self.cameras,
+            self.edge_pixels,
+            clip_to=self.clip_to,
+            cell=self.cell,
+            cover=self.cover,
         )

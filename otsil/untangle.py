@@ -31,6 +31,10 @@ __all__ = [
     "enclosed_volume",
     "misfolded_volume",
     "tangled",
+    "region_field",
+    "keep_largest",
+    "cell_centres",
+    "outline",
     "rebuild",
 ]
 
@@ -57,24 +61,31 @@ class WindingGrid:
         return self.step**3
 
 
-def winding_grid(mesh: Mesh, step: float, margin: int = 2) -> WindingGrid:
+def winding_grid(mesh: Mesh, step: float, margin: int = 2, bounds=None) -> WindingGrid:
     """The generalized winding number of ``mesh`` at the centres of a grid of cell size ``step``.
 
     The grid covers the mesh's bounding box and ``margin`` cells more on
-    every side; libigl's fast winding number (a tree of dipole expansions)
-    evaluates it.
+    every side, and with ``bounds`` (a pair of corners (3,), (3,)) that box
+    too; libigl's fast winding number (a tree of dipole expansions)
+    evaluates it within the first box, and outside it w is taken as 0 (the
+    surface encloses nothing there).
     """
     import igl
 
     if not (np.isfinite(step) and step > 0):
         raise ValueError(f"step must be a positive number, got {step!r}")
-    lo = mesh.vertices.min(axis=0) - margin * step
-    shape = np.ceil((mesh.vertices.max(axis=0) + margin * step - lo) / step).astype(int)
+    near = mesh.vertices.min(axis=0) - margin * step, mesh.vertices.max(axis=0) + margin * step
+    lo, hi = near
+    if bounds is not None:
+        lo, hi = np.minimum(lo, bounds[0]), np.maximum(hi, bounds[1])
+    shape = np.ceil((hi - lo) / step).astype(int)
     axes = [lo[k] + step * (np.arange(shape[k]) + 0.5) for k in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    w = igl.fast_winding_number(
+    inside = np.all((grid >= near[0]) & (grid <= near[1]), axis=1)
+    w = np.zeros(len(grid))
+    w[inside] = igl.fast_winding_number(
         np.ascontiguousarray(mesh.vertices, dtype=np.float64),
-        np.ascontiguousarray(mesh.faces, dtype=np.int64), grid,
+        np.ascontiguousarray(mesh.faces, dtype=np.int64), np.ascontiguousarray(grid[inside]),
     )  # fmt: skip
     return WindingGrid(w.reshape(tuple(shape)), lo, float(step))
 
@@ -105,6 +116,67 @@ def tangled(mesh: Mesh, step: float, tolerance: float = 0.002) -> bool:
     return misfolded_volume(grid) > tolerance * enclosed_volume(grid)
 
 
+def region_field(mesh: Mesh, step: float, occupancy=None, bounds=None) -> WindingGrid:
+    """The region ``mesh`` encloses as a field on a grid: ``min(|w|, 1)``, its largest part kept.
+
+    The :func:`winding_grid` of cell size ``step`` with each value replaced by
+    ``min(|w|, 1)`` (``min(|w|, 1, occupancy)`` with ``occupancy`` given, see
+    :func:`rebuild`), above ½ inside the region; of the connected parts above
+    ½ only the largest is kept (the others' cells are set to 0).
+    :func:`outline` meshes it. ``bounds``: a box the grid covers as well
+    (:func:`winding_grid`), for a region to be grown beyond the mesh.
+
+    Raises
+    ------
+    ValueError
+        If the mesh encloses no cell of the grid (make ``step`` smaller).
+    """
+    grid = winding_grid(mesh, step, bounds=bounds)
+    field = np.minimum(np.abs(grid.values), 1.0)
+    if occupancy is not None:
+        # only cells already above the level can cross it (elsewhere min() stays below ½)
+        cells = np.flatnonzero(field > 0.5)
+        index = np.column_stack(np.unravel_index(cells, field.shape))
+        allowed = occupancy(grid.origin + step * (index + 0.5))
+        field.flat[cells] = np.minimum(field.flat[cells], allowed)
+    if not keep_largest(field):
+        raise ValueError(f"the mesh encloses no grid cell of size {step:g}; use a smaller step")
+    return WindingGrid(field, grid.origin, grid.step)
+
+
+def keep_largest(field: np.ndarray) -> bool:
+    """Set to 0, in place, every connected part of ``field > ½`` but the largest; False if none."""
+    from scipy.ndimage import label
+
+    parts, n = label(field > 0.5)
+    if n == 0:
+        return False
+    sizes = np.bincount(parts.ravel())[1:]
+    field[(parts > 0) & (parts != 1 + int(np.argmax(sizes)))] = 0.0
+    return True
+
+
+def cell_centres(grid: WindingGrid) -> np.ndarray:
+    """The centres (N, 3) of ``grid``'s cells, in the order of ``grid.values.ravel()``."""
+    axes = [grid.origin[k] + grid.step * (np.arange(n) + 0.5)
+            for k, n in enumerate(grid.values.shape)]  # fmt: skip
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def outline(grid: WindingGrid) -> Mesh:
+    """The ½ level set of a field on a grid (marching cubes, scikit-image), wound outwards.
+
+    Outwards: out of the region where the field is above ½ (the grid's
+    outside is taken as 0).
+    """
+    from skimage.measure import marching_cubes
+
+    verts, faces, _, _ = marching_cubes(np.pad(grid.values, 1), level=0.5)
+    verts = grid.origin + grid.step * (verts - 1 + 0.5)
+    # marching_cubes winds faces for increasing values: flip so normals point out of the region
+    return Mesh(verts, np.ascontiguousarray(faces[:, ::-1], dtype=np.int64))
+
+
 def rebuild(mesh: Mesh, step: float, occupancy=None) -> Mesh:
     """The outline of the region ``mesh`` encloses (``|w| > ½``, its largest connected part).
 
@@ -119,30 +191,11 @@ def rebuild(mesh: Mesh, step: float, occupancy=None) -> Mesh:
     inside of a visual hull) and varying across its boundary over about a
     cell, so the outline is placed between cells; the level set is then that
     of ``min(|w|, 1, occupancy)``, and its largest connected part is kept.
+    It is :func:`outline` of :func:`region_field`.
 
     Raises
     ------
     ValueError
         If the mesh encloses no cell of the grid (make ``step`` smaller).
     """
-    from scipy.ndimage import label
-    from skimage.measure import marching_cubes
-
-    grid = winding_grid(mesh, step)
-    field = np.minimum(np.abs(grid.values), 1.0)
-    if occupancy is not None:
-        # only cells already above the level can cross it (elsewhere min() stays below ½)
-        cells = np.flatnonzero(field > 0.5)
-        index = np.column_stack(np.unravel_index(cells, field.shape))
-        allowed = occupancy(grid.origin + step * (index + 0.5))
-        field.flat[cells] = np.minimum(field.flat[cells], allowed)
-    parts, n = label(field > 0.5)
-    if n == 0:
-        raise ValueError(f"the mesh encloses no grid cell of size {step:g}; use a smaller step")
-    sizes = np.bincount(parts.ravel())[1:]
-    # the other parts dropped: their cells put below the level
-    field[(parts > 0) & (parts != 1 + int(np.argmax(sizes)))] = 0.0
-    verts, faces, _, _ = marching_cubes(np.pad(field, 1), level=0.5)
-    verts = grid.origin + grid.step * (verts - 1 + 0.5)
-    # marching_cubes winds faces for increasing values: flip so normals point out of the region
-    return Mesh(verts, np.ascontiguousarray(faces[:, ::-1], dtype=np.int64))
+    return outline(region_field(mesh, step, occupancy))

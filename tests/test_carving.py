@@ -22,7 +22,7 @@ from otsil.mesh import Mesh, normalize
 from otsil.metrics import iou
 from otsil.morph import IterationRecord, StopRule, morph
 from otsil.multiview import contour_force, growth_force, ring_cameras, signed_distance
-from otsil.quality import signed_volume
+from otsil.quality import is_closed, signed_volume
 from otsil.raster import rasterize
 from otsil.strategies import Centroids
 
@@ -284,3 +284,55 @@ def test_a_remeshing_phase_is_not_stopped_by_its_remeshes(monkeypatch):
         schedule = CarvingSchedule(phases=phases, patience=2, min_delta=0.5, clip=False)
         carve_views(normalize(shapes.sphere(2)), views, 12, schedule=schedule, save=None)
         assert ran[0] == expected, (every, ran)
+
+
+def _ball_with_fin():
+    """A ball of radius 0.4 and a thin fin (x 0.3 to 0.9, 0.2 tall, 0.08 deep) through it."""
+    s = shapes.sphere(3)
+    fin = shapes.box((0.6, 0.2, 0.08))
+    fin = Mesh(fin.vertices + [0.6, 0.0, 0.0], fin.faces)
+    ball = Mesh(s.vertices * 0.4, s.faces)
+    both = Mesh(np.vstack([ball.vertices, fin.vertices]),
+                np.vstack([ball.faces, fin.faces + ball.n_vertices]))  # fmt: skip
+    return ball, both
+
+
+def test_covering_the_views_restores_a_part_the_region_misses():
+    # independent reference: the truth's own masks; the region (the ball) misses the fin,
+    # which the front view sees whole and the side views see edge-on
+    ball, truth = _ball_with_fin()
+    cams = ring_cameras(4, elevation=10.0, resolution=96)
+    views = [(c, rasterize(truth, c).mask) for c in cams]
+    step = 0.02  # about 0.75 px at the views' centre
+
+    def misses(mesh):
+        return [int((m & ~rasterize(mesh, c).mask).sum()) for c, m in views]
+
+    def extra(mesh):
+        return [int((rasterize(mesh, c).mask & ~m).sum()) for c, m in views]
+
+    cut = carving.project_to_views(ball, views, step, cover=False)
+    grown = carving.project_to_views(ball, views, step, cover=True)
+    fin_pixels = misses(cut)[0]
+    assert fin_pixels > 100  # the premise: the front view misses the fin
+    assert misses(grown)[0] < 0.1 * fin_pixels, (misses(cut), misses(grown))
+    assert grown.vertices[:, 0].max() > 0.85 and cut.vertices[:, 0].max() < 0.45
+    # the fin comes from inside the hull: no more pixels outside the masks than the cut's
+    assert max(extra(grown)) <= max(extra(cut)) + 10, (extra(cut), extra(grown))
+    assert is_closed(grown.faces)
+    # where nothing is missing, covering adds nothing
+    again = carving.project_to_views(grown, views, step, cover=True)
+    plain = carving.project_to_views(grown, views, step, cover=False)
+    assert abs(signed_volume(again.vertices, again.faces)
+               - signed_volume(plain.vertices, plain.faces)) < 0.05 * signed_volume(
+                   plain.vertices, plain.faces)  # fmt: skip
+
+
+def test_points_behind_a_camera_are_outside_its_hull():
+    # a mask that allows every point it sees far from its corner; one behind the camera
+    # (or at it) it cannot see
+    cam = Camera.look_at((0, 0, 3), resolution=32)
+    full = np.ones((32, 32), dtype=bool)
+    full[0, 0] = False
+    p = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 4.0], [0.0, 0.0, 3.0]])
+    np.testing.assert_array_equal(hull_occupancy([(cam, full)], p, 0.1), [1.0, 0.0, 0.0])
