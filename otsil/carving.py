@@ -270,6 +270,7 @@ def refine_for_views(
     cells touch along an edge only), or a mesh enclosing no cell inside the
     hull, is left as it was and remeshed.
     """
+    from otsil.errors import BehindCameraError
     from otsil.remesh import image_edge_length, remesh
 
     def lengths(m):
@@ -280,6 +281,8 @@ def refine_for_views(
         try:
             new = project_to_views(mesh, clip_to, step, cover=cover)
             return remesh(new, lengths(new))
+        except BehindCameraError:  # a bug, not a clip that fails: say so
+            raise
         except ValueError:  # nothing inside the hull, or a non-manifold edge: keep the mesh
             pass
     return remesh(mesh, lengths(mesh))

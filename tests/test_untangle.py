@@ -102,3 +102,22 @@ def test_rebuild_keeps_the_largest_part_and_refuses_nothing_enclosed():
         rebuild(a.with_vertices(a.vertices * 0.01), 0.5)
     with pytest.raises(ValueError, match="step"):
         winding_grid(a, 0.0)
+
+
+def test_a_winding_grid_over_a_larger_box_is_zero_beyond_the_mesh():
+    m = shapes.sphere(2)
+    plain = winding_grid(m, 0.1)
+    wide = winding_grid(m, 0.1, bounds=(np.array([-3.0, -1.5, -1.5]), np.array([1.5, 1.5, 2.5])))
+    assert np.all(wide.origin <= plain.origin) and wide.origin[0] == -3.0
+    assert wide.values.shape[0] > plain.values.shape[0] + 10
+    # the cells the plain grid covers hold the same w (the grids share the step, not the origin)
+    offset = np.rint((plain.origin - wide.origin) / 0.1).astype(int)
+    assert np.allclose((plain.origin - wide.origin) / 0.1, offset)  # the premise: aligned cells
+    x, y, z = offset
+    nx, ny, nz = plain.values.shape
+    np.testing.assert_allclose(
+        wide.values[x : x + nx, y : y + ny, z : z + nz], plain.values, atol=1e-9
+    )
+    # outside the mesh's box there is nothing enclosed
+    assert enclosed_volume(wide) == pytest.approx(enclosed_volume(plain))
+    assert np.abs(wide.values[:5]).max() == 0.0
