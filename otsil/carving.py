@@ -18,10 +18,15 @@ iterations after the first (faces stretched into a growing part are split
 again). Each remeshing, and a last one after the final iteration, first
 projects the mesh onto the visual hull's constraints (``CarvingSchedule.clip``):
 the mesh is rebuilt as the outline of the region it encloses inside the
-views' visual hull (:func:`otsil.untangle.rebuild`, :func:`hull_occupancy`).
+views' visual hull (:func:`project_to_views`: :func:`otsil.untangle.region_field`,
+:func:`hull_occupancy`), grown by the hull's cells on every target pixel that
+region leaves uncovered (``CarvingSchedule.cover``, :func:`cover_views`).
 The velocities grow what is missing; the projection removes what no view
 allows, and with it any part of the surface turned inside out or crossing
-itself (a flattening sphere's layers pass through each other). Nothing is
+itself (a flattening sphere's layers pass through each other), and restores
+what a view requires and the morph grew at a depth the hull does not allow
+(a thin part seen broad in one view and edge-on in another): the result lies
+inside every mask and covers it, up to the grid. Nothing is
 chosen per model: a phase ends when its mean IoU over the views has stopped
 rising (the :class:`otsil.StopRule` plateau, ``patience`` and
 ``min_delta``; where a phase remeshes, between the IoUs just after consecutive

@@ -12,9 +12,10 @@ the surface encloses whatever its orientation (``|w| > 1/2``) and
 :func:`tangled` says whether there is any; :func:`rebuild` replaces the mesh
 by the outline of the enclosed region (its largest connected part, marching
 cubes at the ½ level of ``|w|``, optionally cut by an allowed space such as a
-visual hull). The result is closed, embedded and outward-oriented,
-but it is a new mesh (the vertices do not correspond to the old ones) and
-its genus is that of the region.
+visual hull): :func:`outline` of :func:`region_field`, which a caller may edit
+in between (:func:`otsil.carving.cover_views` adds cells). The result is
+closed, embedded and outward-oriented, but it is a new mesh (the vertices do
+not correspond to the old ones) and its genus is that of the region.
 """
 
 from __future__ import annotations
