@@ -11,6 +11,14 @@ it is the notch's own outline retracting, the motion of an active contour:
   outside of the rendered silhouette, along the gradient of its distance to
   the background, by its distance to the target (at most ``reach`` pixels);
   the outline of the excess region then retracts towards the target;
+- except on a *thin* excess structure (a strand or ribbon of the surface a
+  pixel or two wide, left across a notch once the sheet around it has
+  retracted): there that gradient has no direction (the pixel is on the
+  ridge of the distance, both sides of the strand are one pixel), so the
+  strand would be pushed sideways in an arbitrary direction and never
+  retract. A genus-0 surface can lose such a strand only by sliding it into
+  the target, so its pixels move towards their nearest target pixel
+  instead, by the same distance;
 - every rendered pixel within ``grow`` pixels of a *deficit* pixel (in the
   target, not rendered) moves towards the nearest such pixel, so holes in the
   coverage close from their rim.
@@ -76,6 +84,7 @@ def boundary_velocity(
     resolution: int = 256,
     reach: float = 8.0,
     grow: float = 4.0,
+    thin: float = 0.5,
 ) -> tuple[np.ndarray, int, int, int]:
     """The boundary velocity of the module docstring, per vertex.
 
@@ -93,6 +102,11 @@ def boundary_velocity(
     grow : float
         Width of the band around the deficit whose pixels move into it, in
         rendering pixels (0: no growth term).
+    thin : float
+        An excess pixel is on a thin structure where the gradient of the
+        smoothed distance to the background is shorter than this (it is
+        about 1 on a clean outline, about 0 on a ridge of the distance); there
+        it moves towards its nearest target pixel (0: never).
 
     Returns
     -------
@@ -122,10 +136,17 @@ def boundary_velocity(
         depth = ndi.gaussian_filter(ndi.distance_transform_edt(rendered), 1.0)
         gy, gx = np.gradient(depth)
         norm = np.hypot(gx, gy)
+        dist, (iy, ix) = ndi.distance_transform_edt(~target, return_indices=True)
+        speed = np.minimum(dist, reach) * excess
+        ridge = excess & (norm < thin)
         norm[norm == 0] = np.inf
-        speed = np.minimum(ndi.distance_transform_edt(~target), reach) * excess
-        u[..., 0] += speed * gx / norm
-        u[..., 1] += speed * gy / norm
+        gx, gy = gx / norm, gy / norm
+        if ridge.any():  # a strand: towards the nearest target pixel (unit vector)
+            yy, xx = np.nonzero(ridge)
+            gx[yy, xx] = (ix[yy, xx] - xx) / dist[yy, xx]
+            gy[yy, xx] = (iy[yy, xx] - yy) / dist[yy, xx]
+        u[..., 0] += speed * gx
+        u[..., 1] += speed * gy
     if grow > 0 and deficit.any():
         dist, (iy, ix) = ndi.distance_transform_edt(~deficit, return_indices=True)
         yy, xx = np.nonzero(rendered & (dist <= grow))

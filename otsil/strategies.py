@@ -851,7 +851,7 @@ class Hybrid(Strategy):
     gain : float
         Weight of the boundary velocity (both are in pixels of image motion,
         lifted with the pseudo-inverse).
-    resolution, reach, grow
+    resolution, reach, grow, thin
         Of :func:`boundary_velocity`.
     fade : float
         The transport's weight is ``min(1, (1 − IoU) / fade)``, with the IoU
@@ -890,6 +890,7 @@ class Hybrid(Strategy):
     resolution: int = 512
     reach: float = 16.0
     grow: float = 4.0
+    thin: float = 0.5
     fade: float = 0.2
     weights: str = "uniform"
     source_cell: float = 2.0
@@ -899,7 +900,7 @@ class Hybrid(Strategy):
     fine_below: float = 0.05
 
     def __post_init__(self):
-        for name in ("gain", "reach", "grow", "fade", "transport_blur", "fine_below"):
+        for name in ("gain", "reach", "grow", "thin", "fade", "transport_blur", "fine_below"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a non-negative number, got {value!r}")
@@ -949,8 +950,9 @@ class Hybrid(Strategy):
         t0 = time.perf_counter()
         resolution, k = self.boundary_resolution(mesh, camera, t.mask)
         v, n_excess, n_deficit, n_union = boundary_velocity(
-            mesh, camera, t.mask, resolution=resolution, reach=self.reach * k, grow=self.grow * k
-        )
+            mesh, camera, t.mask, resolution=resolution, reach=self.reach * k,
+            grow=self.grow * k, thin=self.thin,
+        )  # fmt: skip
         mismatch = (n_excess + n_deficit) / max(n_union, 1)
         weight = 1.0 if self.fade == 0 else min(1.0, mismatch / self.fade)
         transport = weight * est.velocity

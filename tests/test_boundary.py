@@ -52,6 +52,47 @@ def test_deficit_beside_the_silhouette_pulls_the_rim_out():
     assert np.abs(v[left]).max() < 1e-12
 
 
+def _strand_between_two_blocks():
+    # a strand two pixels wide across a gap between two target blocks: the part over the gap
+    # is excess with no outline direction (both sides of it are one pixel)
+    mesh, cam = shapes.box((1.6, 0.03, 0.03), subdivisions=5), Camera.default(128)
+    rendered = rasterize_mask(mesh, cam)
+    rows, cols = np.flatnonzero(rendered.any(axis=1)), np.flatnonzero(rendered.any(axis=0))
+    assert len(rows) <= 2
+    target = np.zeros_like(rendered)
+    target[rows[0] - 6 : rows[-1] + 7, : cols[0] + 12] = True
+    target[rows[0] - 6 : rows[-1] + 7, cols[-1] - 11 :] = True
+    return mesh, cam, target
+
+
+def test_a_thin_strand_slides_into_its_nearest_target():
+    mesh, cam, target = _strand_between_two_blocks()
+    x = mesh.vertices[:, 0]
+    over_gap = (np.abs(x) < 0.5) & (np.abs(x) > 0.05)  # (not the middle: both blocks are near)
+    v, n_excess, _, _ = boundary_velocity(mesh, cam, target, resolution=128, grow=0.0)
+    assert n_excess > 50
+    moving = over_gap & (np.abs(v).max(axis=1) > 0)
+    assert moving.sum() >= 50
+    # along the strand, each half towards its own block; nothing across it
+    assert np.all(v[moving, 0] * np.sign(x[moving]) > 0)
+    assert np.abs(v[over_gap, 1]).max() < 0.1 * np.abs(v[over_gap, 0]).mean()
+    # without the rule the strand is pushed across itself and never shortens
+    v0, *_ = boundary_velocity(mesh, cam, target, resolution=128, grow=0.0, thin=0.0)
+    assert np.abs(v0[over_gap, 0]).max() < 0.1 * np.abs(v0[over_gap, 1]).mean()
+
+
+def test_a_thick_excess_still_retracts_from_its_outline():
+    # the slab's bottom half (a sheet, not a strand) moves up whatever ``thin`` says
+    mesh, cam = _slab(), Camera.default(64)
+    mask = rasterize_mask(mesh, cam)
+    rows = np.flatnonzero(mask.any(axis=1))
+    target = mask.copy()
+    target[(rows[0] + rows[-1]) // 2 :] = False
+    got = [boundary_velocity(mesh, cam, target, resolution=64, grow=0.0, thin=t)[0] for t in (0, 0.5)]
+    bottom = mesh.vertices[:, 1] < -0.3
+    assert got[1][bottom, 1].mean() > 0.9 * got[0][bottom, 1].mean() > 0
+
+
 def test_render_factor_keeps_the_aspect():
     assert render_factor(Camera.default((512, 384)), 256) == 2
     assert render_factor(Camera.default((512, 512)), 128) == 4
