@@ -88,7 +88,9 @@ def test_a_thick_excess_still_retracts_from_its_outline():
     rows = np.flatnonzero(mask.any(axis=1))
     target = mask.copy()
     target[(rows[0] + rows[-1]) // 2 :] = False
-    got = [boundary_velocity(mesh, cam, target, resolution=64, grow=0.0, thin=t)[0] for t in (0, 0.5)]
+    got = [
+        boundary_velocity(mesh, cam, target, resolution=64, grow=0.0, thin=t)[0] for t in (0, 0.5)
+    ]
     bottom = mesh.vertices[:, 1] < -0.3
     assert got[1][bottom, 1].mean() > 0.9 * got[0][bottom, 1].mean() > 0
 
