@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import numbers
 import sys
 import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -39,6 +41,7 @@ __all__ = [
     "dump_iteration",
     "first_estimate",
     "prepare_target",
+    "view_threads",
     "STAGES",
 ]
 
@@ -308,7 +311,9 @@ class StepEstimate:
         Each view's own estimate.
     seconds : dict
         Wall time per stage, summed over views: ``sample``, ``transport``,
-        ``lift``, and ``combine`` (the multi-view combination).
+        ``lift``, and ``combine`` (the multi-view combination). With several
+        threads the views' stages overlap, so their sum can exceed the
+        iteration's wall time.
     """
 
     velocity: np.ndarray
@@ -340,29 +345,90 @@ class Estimation:
     combine_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __call__(
-        self, mesh: Mesh, views: Sequence, warm_starts: Sequence, masks: Sequence | None = None
+        self,
+        mesh: Mesh,
+        views: Sequence,
+        warm_starts: Sequence,
+        masks: Sequence | None = None,
+        executor=None,
     ) -> StepEstimate:
         """Estimate each view's velocity (warm-started) and combine them per vertex.
 
         ``masks``: the mesh's silhouette in each view when already rendered (the
         loop's IoU of the last step), so the combination does not render it again.
+        ``executor`` (a :class:`concurrent.futures.Executor`; :func:`morph` opens a
+        thread pool of :func:`view_threads` threads): where the views' estimates and
+        rim distances run; None: one after another.
+        Each view's estimate is a function of its own inputs and the results are
+        combined in the order of the views, so the velocity is the same either way.
         """
         from otsil.multiview import combine_velocities
 
-        ests = tuple(
-            self.strategy.velocity(
-                mesh, v.camera, v.target, solver=self.solver, warm_start=w,
+        def one(view, warm):
+            return self.strategy.velocity(
+                mesh, view.camera, view.target, solver=self.solver, warm_start=warm,
                 **self.transport_options,
-            )
-            for v, w in zip(views, warm_starts, strict=True)
-        )  # fmt: skip
+            )  # fmt: skip
+
+        ests = tuple(_map(executor, one, views, warm_starts))
         t0 = time.perf_counter()
         velocity = combine_velocities(
             mesh, [v.camera for v in views], [e.velocity for e in ests], self.combine,
-            masks=masks, **self.combine_options,
+            masks=masks, executor=executor, **self.combine_options,
         )  # fmt: skip
         seconds = {**_sum_seconds(ests), "combine": time.perf_counter() - t0}
         return StepEstimate(velocity, ests, seconds)
+
+
+def view_threads(threads: int | None, n_views: int) -> int:
+    """How many threads :func:`morph` runs the views of a run on (1: no pool).
+
+    ``threads``: the caller's number (None: one per view, at most the cores
+    this process may run on, and at most ``NUMBA_NUM_THREADS`` when that is
+    set, as otsil's Dask workers set it to 1), never more than the views. The
+    per-view work releases the GIL in its compiled loops and array operations
+    (numba kernels, scipy's sparse products, the rasterizer's numpy passes),
+    so views run side by side.
+    """
+    if threads is None:
+        threads = _usable_cores()
+    elif isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or threads < 1:
+        raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
+    return int(min(threads, n_views))
+
+
+def _view_pool(n_threads: int):
+    """The views' thread pool and the BLAS limit held while it runs, or (None, None).
+
+    While the views run on their own threads, BLAS runs each call on its
+    caller's thread (``threadpoolctl``): OpenBLAS's own pool would otherwise
+    spin its threads against the views' for the cores, and serialise
+    concurrent calls. A BLAS product computes each entry on one thread
+    whatever their number, so the results do not change.
+    """
+    if n_threads < 2:
+        return None, None
+    from threadpoolctl import threadpool_limits
+
+    return ThreadPoolExecutor(n_threads, "otsil-view"), threadpool_limits(1, user_api="blas")
+
+
+def _usable_cores() -> int:
+    import os
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    cap = os.environ.get("NUMBA_NUM_THREADS", "")
+    return max(1, min(cores, int(cap))) if cap.isdigit() and int(cap) > 0 else max(1, cores)
+
+
+def _map(executor, fn, *iterables) -> list:
+    """``fn`` over ``iterables`` in order: on ``executor`` when given, else here."""
+    if executor is None:
+        return list(map(fn, *iterables))
+    return list(executor.map(fn, *iterables))
 
 
 def morph(
@@ -389,6 +455,7 @@ def morph(
     combine_options: dict | None = None,
     refine: Refiner | str | None = "auto",
     dump: str | Path | None = None,
+    threads: int | None = None,
 ) -> MorphResult:
     """Deform ``source`` until its silhouette matches ``target``.
 
@@ -458,6 +525,11 @@ def morph(
         A folder for one ``iteration_NNNN.npz`` per iteration (see
         :func:`dump_iteration`), for comparing another implementation against
         this one; created if missing, refused if it already holds dumps.
+    threads : int, optional
+        Threads for the views of a multi-view run (:func:`view_threads`; None:
+        one per view up to the cores available). Each view's estimate,
+        rim distance and IoU runs on its own thread; the results are the same
+        as with ``threads=1``.
 
     Returns
     -------
@@ -472,6 +544,7 @@ def morph(
     mesh = source if isinstance(source, Mesh) else resolve_mesh(source)
     mesh = normalize_mesh(mesh) if normalize else mesh
     views = prepare_views(target, camera, resolution, normalize)
+    n_threads = view_threads(threads, len(views))
     if _uses_carving_schedule(views, strategy, integrator, refine, strategy_options,
                               integrator_options, dump):  # fmt: skip
         from otsil.carving import carve_views
@@ -499,6 +572,7 @@ def morph(
     stopped, message, startup = "iterations", "", 0.0
     extent = _extent(mesh.vertices)  # divergence: the bounding box growing DIVERGED times
     bar = _progress(stop.iterations, progress)
+    pool, blas = _view_pool(n_threads)  # both released in the finally below
     try:
         for it in range(1, stop.iterations + 1):
             new = None if refine is None else _refined(refine(history[-1], mesh))
@@ -509,11 +583,11 @@ def morph(
                 faces[it] = mesh.faces
             with solver_failures("the velocity estimate"):
                 if it == 1:  # what loads on first use is the run's start-up, not iteration 1
-                    call = functools.partial(estimate, masks=masks)
+                    call = functools.partial(estimate, masks=masks, executor=pool)
                     est, startup = first_estimate(call, mesh, views, warm)
                     bar.reset()  # and the progress bar's rate starts after it
                 else:
-                    est = estimate(mesh, views, warm, masks)
+                    est = estimate(mesh, views, warm, masks, pool)
             t0 = time.perf_counter()
             with solver_failures("the integrator's step"):
                 x = integ.step(est.velocity) if np.all(np.isfinite(est.velocity)) else est.velocity
@@ -524,7 +598,7 @@ def morph(
             t2 = time.perf_counter()
             moved = mesh.with_vertices(x)
             # may find vertices behind a camera; the masks serve the next step's combination
-            scores, masks = _scores(moved, views, topology)
+            scores, masks = _scores(moved, views, topology, pool)
             mesh, warm = moved, est.warm_starts
             secs = {**est.seconds, "integrate": t1 - t0, "evaluate": time.perf_counter() - t2}
             rec = IterationRecord(it, float(np.mean(scores)), *est.totals(), secs, scores)
@@ -549,6 +623,9 @@ def morph(
         )
     finally:
         bar.close()
+        if pool is not None:
+            pool.shutdown()
+            blas.restore_original_limits()
     if stopped in ("diverged", "error"):
         warnings.warn(message + "; keeping the last good mesh", RuntimeWarning, stacklevel=2)
     snapshots[history[-1].iteration] = mesh.vertices
@@ -710,13 +787,20 @@ def _combine_options(options: dict | None) -> dict:
     return options
 
 
-def _scores(mesh: Mesh, views, topology) -> tuple[tuple[float, ...], list[np.ndarray]]:
-    """IoU per view and the mesh's masks; ``topology``: :func:`otsil.raster.mask_topology`."""
+def _scores(
+    mesh: Mesh, views, topology, executor=None
+) -> tuple[tuple[float, ...], list[np.ndarray]]:
+    """IoU per view and the mesh's masks; ``topology``: :func:`otsil.raster.mask_topology`;
+    ``executor``: where the views run (see :meth:`Estimation.__call__`)."""
     from otsil.metrics import iou
     from otsil.raster import rasterize_mask
 
-    masks = [rasterize_mask(mesh, v.camera, topology=topology) for v in views]
-    return tuple(iou(m, v.mask) for m, v in zip(masks, views, strict=True)), masks
+    def one(view):
+        mask = rasterize_mask(mesh, view.camera, topology=topology)
+        return iou(mask, view.mask), mask
+
+    scores = _map(executor, one, views)
+    return tuple(s for s, _ in scores), [m for _, m in scores]
 
 
 def first_estimate(estimate: Callable, mesh: Mesh, views, warm) -> tuple[StepEstimate, float]:

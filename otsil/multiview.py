@@ -114,7 +114,9 @@ def rim_distance(mesh: Mesh, camera: Camera, *, topology=None, mask=None) -> np.
     projected vertices, one pixel wider where the image allows: the same
     distances as on the whole image (clamping a pixel outside the window onto
     it brings it closer to every pixel inside, and the margin is background),
-    at a fraction of the cost.
+    at a fraction of the cost. Both sides' transforms are one compiled pass
+    (:func:`otsil._distance_loops.squared_distances`, exact: the values of
+    ``scipy.ndimage.distance_transform_edt``), which releases the GIL.
     """
     from scipy.ndimage import distance_transform_edt
 
@@ -135,11 +137,16 @@ def rim_distance(mesh: Mesh, camera: Camera, *, topology=None, mask=None) -> np.
     r1 = min(max(rows[-1], i.max(initial=rows[-1])) + 2, camera.height)
     c0 = max(min(cols[0], j.min(initial=cols[0])) - 1, 0)
     c1 = min(max(cols[-1], j.max(initial=cols[-1])) + 2, camera.width)
-    win = mask[r0:r1, c0:c1]
+    win = np.ascontiguousarray(mask[r0:r1, c0:c1])
     # the outline runs half a pixel from the centres of the pixels on either side of it
-    dist = np.where(win, distance_transform_edt(win), distance_transform_edt(~win)) - 0.5
+    if win.all():  # no background in the window: scipy's convention, kept as it is
+        dist = distance_transform_edt(win)[i - r0, j - c0]
+    else:
+        from otsil._distance_loops import squared_distances
+
+        dist = np.sqrt(squared_distances(win)[i - r0, j - c0].astype(np.float64))
     out = np.full(mesh.n_vertices, np.inf)
-    out[inside] = dist[i - r0, j - c0]
+    out[inside] = dist - 0.5
     return out
 
 
@@ -149,6 +156,7 @@ def view_weights(
     rule: str = "rim",
     rim_width: float = RIM_WIDTH,
     masks: Sequence[np.ndarray] | None = None,
+    executor=None,
 ) -> np.ndarray:
     """Per-view, per-vertex weights (K, V) for :func:`combine_velocities`.
 
@@ -166,7 +174,10 @@ def view_weights(
     It cannot tell a visible rim from an occluded one or a fold.
 
     ``masks`` (the ``"rim"`` rule only): the mesh's silhouette in each view,
-    already rendered, passed on to :func:`rim_distance`.
+    already rendered, passed on to :func:`rim_distance`. ``executor`` (the
+    ``"rim"`` rule only; a :class:`concurrent.futures.Executor`): where the
+    views' rim distances run, each on its own inputs (None: one after another);
+    the weights are the same.
     """
     if rule not in COMBINE_RULES:
         raise ValueError(f"rule must be one of {COMBINE_RULES}, got {rule!r}")
@@ -178,12 +189,19 @@ def view_weights(
             raise ValueError(f"rim_width must be positive, got {rim_width}")
         from otsil.raster import mask_topology
 
-        topology = mask_topology(mesh.faces)
-        w = np.empty((k, mesh.n_vertices))
-        for i, cam in enumerate(cameras):
+        # the topology serves only views whose silhouette is still to be rendered
+        rendered = masks is not None and all(m is not None for m in masks)
+        topology = None if rendered else mask_topology(mesh.faces)
+
+        def weight(i):
             m = None if masks is None else masks[i]
-            d = rim_distance(mesh, cam, topology=topology, mask=m)
-            w[i] = np.exp(-((d / rim_width) ** 2))
+            d = rim_distance(mesh, cameras[i], topology=topology, mask=m)
+            return np.exp(-((d / rim_width) ** 2))
+
+        rows = map(weight, range(k)) if executor is None else executor.map(weight, range(k))
+        w = np.empty((k, mesh.n_vertices))
+        for i, row in enumerate(rows):
+            w[i] = row
         return w
     n = vertex_normals(mesh)
     w = np.empty((k, mesh.n_vertices))
@@ -206,13 +224,15 @@ def combine_velocities(
     fill: float = GROOVE_FILL,
     rim_width: float = RIM_WIDTH,
     masks: Sequence[np.ndarray] | None = None,
+    executor=None,
 ) -> np.ndarray:
     """Combine the views' per-vertex velocities (K of shape (V, 3)) into one (V, 3).
 
     With one view the velocity is returned unchanged, whatever the rule.
     ``rim_width`` (σ in pixels) and ``fill`` (the groove-filling gain β) are
     the ``"rim"`` rule's options; the other rules ignore them. ``masks``: the
-    mesh's silhouette in each view when already rendered (see :func:`view_weights`).
+    mesh's silhouette in each view when already rendered, and ``executor`` where
+    the views' rim distances run (see :func:`view_weights`).
 
     - ``"mean"``: the plain average ``Σₖ vₖ / K``.
     - ``"facing"``: the average weighted by :func:`view_weights` (``"facing"``),
@@ -242,7 +262,7 @@ def combine_velocities(
         return velocities[0]
     if not fill >= 0:
         raise ValueError(f"fill must be non-negative (0 turns groove filling off), got {fill}")
-    w = view_weights(mesh, cameras, rule, rim_width=rim_width, masks=masks)
+    w = view_weights(mesh, cameras, rule, rim_width=rim_width, masks=masks, executor=executor)
     v = np.stack(velocities)
     if rule != "rim":
         return np.einsum("kv,kvj->vj", w, v) / w.sum(axis=0)[:, None]
