@@ -33,10 +33,11 @@ def run_demo(
     as ``otsil morph`` does (:func:`otsil.report.prepare_out_folder`); the run
     is recorded in ``run.json``.
     """
-    from otsil.morph import morph
+    from otsil.morph import morph, prepare_target
     from otsil.report import (
         BestMesh,
         RunRecord,
+        SnapshotWriter,
         describe_input,
         prepare_out_folder,
         stop_reason,
@@ -52,13 +53,23 @@ def run_demo(
         describe_input("TARGET", settings["target"]),
     ]
     record = RunRecord(out, list(command), inputs, settings)
-    best = BestMesh()
     t0 = time.perf_counter()
-    result = morph(progress=not quiet, callback=best, **settings)
+    # the saved meshes are written and their frames rendered on another thread as the run goes
+    mask, camera = prepare_target(settings["target"], None, settings["resolution"], True)
+    every = settings["save"] if isinstance(settings["save"], int) else None
+    writer = SnapshotWriter(out, every, camera, mask, record)
+    best = BestMesh(then=writer)
+    try:
+        result = morph(progress=not quiet, callback=best, **settings)
+    finally:
+        writer.close()
+    frames = writer.frames(result)
     label = f"{settings['source']} -> {settings['target']}"
     res = settings["resolution"]
     subtitle = f"{settings['strategy']} strategy, {settings['integrator']}, {res}x{res}"
-    paths = write_outputs(result, out, label=label, subtitle=subtitle, best=best, record=record)
+    paths = write_outputs(
+        result, out, label=label, subtitle=subtitle, best=best, record=record, frames=frames
+    )
     print(
         f"{label}: IoU {result.history[0].iou:.3f} -> {result.history[-1].iou:.3f} in "
         f"{result.history[-1].iteration} iterations ({time.perf_counter() - t0:.0f} s)"

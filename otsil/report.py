@@ -18,6 +18,7 @@ import platform
 import re
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,8 @@ __all__ = [
     "filmstrip",
     "write_gif",
     "snapshot_name",
+    "render_frame",
+    "SnapshotWriter",
 ]
 
 #: The run record's file name.
@@ -137,12 +140,13 @@ class RunRecord:
 
     def __init__(self, out: Path, command: Sequence[str], inputs: list[dict], settings: dict):
         self.out = Path(out)
+        versions = _versions()
         self.doc = {
-            "otsil": _versions()["otsil"],
+            "otsil": versions["otsil"],
             "command": list(command),
             "inputs": inputs,
             "settings": settings,
-            "versions": _versions(),
+            "versions": versions,
             "machine": _machine(),
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "status": "running",
@@ -376,13 +380,93 @@ def plot_iou(
 
 
 def _frame(result: MorphResult, iteration: int, resolution: int) -> np.ndarray:
-    from skimage.transform import resize
+    return render_frame(result.mesh_at(iteration), result.camera, result.target, resolution)
 
-    cam = result.camera.with_resolution(resolution)
-    img = shade(result.mesh_at(iteration), cam)
+
+def render_frame(mesh: Mesh, camera, target: np.ndarray, resolution: int) -> np.ndarray:
+    """The picture of ``mesh`` in the filmstrip and the GIF: shaded under ``camera`` at
+    ``resolution`` pixels wide, the outline of ``target`` (the mask at the camera's
+    resolution) in red. RGB (H, W, 3) in [0, 1]."""
+    cam = camera.with_resolution(resolution)
+    img = shade(mesh, cam)
     h, w = img.shape[:2]
-    target = resize(result.target.astype(float), (h, w), order=1, anti_aliasing=True) > 0.5
-    return overlay_outline(img, target, color=TARGET_COLOUR, width=max(1, resolution // 256))
+    mask = np.asarray(target, dtype=bool)
+    if mask.shape != (h, w):
+        from skimage.transform import resize
+
+        mask = resize(mask.astype(float), (h, w), order=1, anti_aliasing=True) > 0.5
+    return overlay_outline(img, mask, color=TARGET_COLOUR, width=max(1, resolution // 256))
+
+
+class SnapshotWriter:
+    """Callback (``morph(callback=...)``, chained) that writes the saved iterations' meshes
+    and renders their frames on a thread of its own while the run goes on.
+
+    Every ``every`` iterations (None: never) it queues the mesh:
+    ``mesh_NNNN.obj`` is written into ``out`` (and added to ``record``) and the
+    frame of the filmstrip and the GIF rendered (:func:`render_frame` with
+    ``camera`` and ``target``, the run's first view). Before the first, the
+    thread imports what :func:`write_outputs` draws with. The run's compiled
+    loops and array operations release the GIL, so this work mostly fills the
+    second core. :meth:`close` waits for the queue; until then ``record`` is
+    written only by the thread. The files and pictures are those
+    ``write_outputs`` makes alone.
+    """
+
+    def __init__(
+        self, out: Path, every: int | None, camera, target: np.ndarray,
+        record: RunRecord | None = None, resolution: int = 256, then: Callable | None = None,
+    ):  # fmt: skip
+        self.out, self.every, self.record, self.then = Path(out), every, record, then
+        self._view = (camera, np.asarray(target, dtype=bool), int(resolution))
+        self._pool = ThreadPoolExecutor(1, "otsil-outputs")
+        self._ready = self._pool.submit(_import_drawing)
+        self._jobs: dict[int, object] = {}
+
+    def __call__(self, record, mesh: Mesh):
+        if self.every and record.iteration % self.every == 0 and self._pool is not None:
+            self._jobs[record.iteration] = self._pool.submit(self._save, record.iteration, mesh)
+        return None if self.then is None else self.then(record, mesh)
+
+    def _save(self, iteration: int, mesh: Mesh) -> tuple[Mesh, np.ndarray]:
+        path = self.out / snapshot_name(iteration)
+        save_mesh(mesh, path, overwrite=True)
+        if self.record is not None:
+            self.record.wrote(path)
+        return mesh, render_frame(mesh, *self._view)
+
+    def close(self) -> None:
+        """Wait for the queue and end the thread (an error of the thread is raised here)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        self._ready.result()
+        for job in self._jobs.values():
+            job.result()
+
+    def frames(self, result: MorphResult) -> dict[int, np.ndarray]:
+        """:meth:`close`, then the frames of the saved iterations whose mesh is the
+        result's (``write_outputs(frames=...)``)."""
+        self.close()
+        out = {}
+        for it, job in self._jobs.items():
+            mesh, frame = job.result()
+            if it in result.snapshots and _same_mesh(result.mesh_at(it), mesh):
+                out[it] = frame
+        return out
+
+
+def _same_mesh(a: Mesh, b: Mesh) -> bool:
+    return np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+
+
+def _import_drawing() -> None:
+    """Import the drawing libraries of :func:`write_outputs` (the first import is slow)."""
+    import imageio.v3  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+    import matplotlib.lines  # noqa: F401
+    import matplotlib.ticker  # noqa: F401
+    import PIL.ImageDraw  # noqa: F401
 
 
 def evenly_spaced(saved: Sequence[int], most: int = 7) -> list[int]:
@@ -408,11 +492,14 @@ def filmstrip(
     iterations: Sequence[int] | None = None,
     resolution: int = 256,
     label: str = "",
+    frames: Mapping[int, np.ndarray] | None = None,
 ) -> Path:
     """Shaded renders of the mesh at saved iterations, the target's outline in red (Fig. 4).
 
     Without ``iterations``, up to seven saved iterations evenly spaced from the
     start to the end (:func:`evenly_spaced`). A legend names the red outline.
+    ``frames``: pictures already rendered at ``resolution`` by iteration
+    (:func:`render_frame`), the others are rendered here.
     """
     from matplotlib.figure import Figure  # no pyplot: leave the caller's backend alone
     from matplotlib.lines import Line2D
@@ -425,7 +512,7 @@ def filmstrip(
     fig = Figure(figsize=(2.2 * max(len(its), 2), 2.9), dpi=110)
     axes = fig.subplots(1, len(its), squeeze=False)
     for ax, it in zip(axes[0], its, strict=True):
-        ax.imshow(_frame(result, it, resolution))
+        ax.imshow(_frame_of(result, it, resolution, frames))
         ax.set_title(f"iteration {it}\nIoU {iou.get(it, float('nan')):.3f}", fontsize=8)
         ax.axis("off")
     if label:
@@ -436,6 +523,12 @@ def filmstrip(
     with atomic_path(path, overwrite=True) as tmp:
         fig.savefig(tmp, format="png")
     return path
+
+
+def _frame_of(result: MorphResult, iteration: int, resolution: int, frames) -> np.ndarray:
+    if frames is not None and iteration in frames:
+        return frames[iteration]
+    return _frame(result, iteration, resolution)
 
 
 def _label_frame(image: np.ndarray, text: str) -> np.ndarray:
@@ -452,12 +545,14 @@ def _label_frame(image: np.ndarray, text: str) -> np.ndarray:
 
 
 def write_gif(
-    result: MorphResult, path: Path, resolution: int = 256, fps: float = 3, hold: float = 1.5
-) -> Path:
+    result: MorphResult, path: Path, resolution: int = 256, fps: float = 3, hold: float = 1.5,
+    frames: Mapping[int, np.ndarray] | None = None,
+) -> Path:  # fmt: skip
     """An animated GIF with one labelled frame (iteration, IoU) per saved iteration.
 
     Frames last ``1 / fps`` seconds and the last one ``hold`` seconds, so the
-    result stays on screen before the loop restarts.
+    result stays on screen before the loop restarts. ``frames``: as for
+    :func:`filmstrip`.
     """
     import imageio.v3 as iio
 
@@ -465,7 +560,7 @@ def write_gif(
     its = sorted(result.snapshots)
     frames = [
         _label_frame(
-            (np.clip(_frame(result, it, resolution), 0, 1) * 255).astype(np.uint8),
+            (np.clip(_frame_of(result, it, resolution, frames), 0, 1) * 255).astype(np.uint8),
             f"iteration {it}   IoU {iou.get(it, float('nan')):.3f}",
         )
         for it in its
@@ -486,13 +581,16 @@ def write_outputs(
     subtitle: str = "",
     best: BestMesh | None = None,
     record: RunRecord | None = None,
+    frames: Mapping[int, np.ndarray] | None = None,
 ) -> dict[str, Path]:
     """Everything ``otsil morph`` writes into its output folder; returns the paths by role.
 
     ``final.obj`` is the last mesh, ``best.obj`` the mesh of the best IoU
     (the start included; it needs the mesh, so pass the :class:`BestMesh` the
     run used as callback unless the best iteration was saved). Every file
-    written is added to ``record``.
+    written is added to ``record``. ``frames``: pictures of saved iterations
+    already rendered (:meth:`SnapshotWriter.frames`); the filmstrip and the GIF
+    share the others, each rendered once.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -510,11 +608,17 @@ def write_outputs(
     save_mesh(best_mesh, out / "best.obj", overwrite=True)
     paths["best"] = wrote(out / "best.obj")
     paths["history_csv"], paths["history_json"] = map(wrote, write_history(result, out))
-    paths["iou"] = wrote(
-        plot_iou({label or "otsil": result}, out / "iou.png", title=label, subtitle=subtitle)
-    )
-    paths["filmstrip"] = wrote(filmstrip(result, out / "filmstrip.png", label=label))
-    paths["gif"] = wrote(write_gif(result, out / "morph.gif"))
+    frames = {it: _frame_of(result, it, 256, frames) for it in sorted(result.snapshots)}
+    # the GIF's encoding releases the GIL: it runs beside the two figures' drawing
+    with ThreadPoolExecutor(1, "otsil-outputs") as pool:
+        gif = pool.submit(write_gif, result, out / "morph.gif", frames=frames)
+        paths["iou"] = wrote(
+            plot_iou({label or "otsil": result}, out / "iou.png", title=label, subtitle=subtitle)
+        )
+        paths["filmstrip"] = wrote(
+            filmstrip(result, out / "filmstrip.png", label=label, frames=frames)
+        )
+        paths["gif"] = wrote(gif.result())
     if record is not None:
         record.finish(
             status=result.stopped,
