@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 __all__ = ["run_demo", "DEMO"]
@@ -59,10 +60,14 @@ def run_demo(
     every = settings["save"] if isinstance(settings["save"], int) else None
     writer = SnapshotWriter(out, every, camera, mask, record)
     best = BestMesh(then=writer)
-    try:
-        result = morph(progress=not quiet, callback=best, **settings)
-    finally:
-        writer.close()
+    # the transport's compiled loops load on a thread while the puppet is built
+    with ThreadPoolExecutor(1, "otsil-warm-up") as start:
+        loading = start.submit(_warm_up)
+        try:
+            result = morph(progress=not quiet, callback=best, **settings)
+        finally:
+            writer.close()
+        loading.result()
     frames = writer.frames(result)
     label = f"{settings['source']} -> {settings['target']}"
     res = settings["resolution"]
@@ -77,3 +82,9 @@ def run_demo(
     print(f"outputs in {out.resolve()}: " + ", ".join(p.name for p in paths.values()))
     print(f"stopped: {stop_reason(result)}")
     return 130 if result.stopped == "interrupted" else 0
+
+
+def _warm_up() -> None:
+    from otsil.ot import warm_up
+
+    warm_up()
