@@ -10,8 +10,9 @@ __all__ = ["run_demo", "DEMO"]
 
 #: The demo's settings: the puppet (body, head, four limbs) into a blob its
 #: arms and legs stick out of, so part of the source starts outside the target.
-#: It stops once the best IoU has not risen by more than ``min_delta`` for
-#: ``patience`` iterations (:class:`otsil.morph.StopRule`), at most ``iterations``.
+#: It stops once the IoU reaches ``target_iou`` (``otsil morph --target-iou``), or
+#: once the best IoU has not risen by more than ``min_delta`` for ``patience``
+#: iterations (:class:`otsil.morph.StopRule`), at most after ``iterations``.
 DEMO = dict(
     source="puppet",
     target="blob",
@@ -20,6 +21,7 @@ DEMO = dict(
     iterations=100,
     resolution=256,
     save=10,
+    target_iou=0.99,
     patience=15,
     min_delta=1e-3,
 )
