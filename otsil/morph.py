@@ -623,8 +623,8 @@ def morph(
         )
     finally:
         bar.close()
-        if pool is not None:
-            pool.shutdown()
+        if pool is not None:  # views not started yet (an error, Ctrl-C) are dropped
+            pool.shutdown(cancel_futures=True)
             blas.restore_original_limits()
     if stopped in ("diverged", "error"):
         warnings.warn(message + "; keeping the last good mesh", RuntimeWarning, stacklevel=2)

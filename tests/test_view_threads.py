@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from otsil import shapes
+from otsil.errors import SolverError
 from otsil.mesh import Mesh
 from otsil.morph import Estimation, morph, prepare_views, view_threads
 from otsil.multiview import combine_velocities, ring_cameras, view_weights
@@ -102,3 +103,34 @@ def test_thread_count_follows_numba_num_threads(monkeypatch):
 def test_morph_refuses_a_bad_thread_count():
     with pytest.raises(ValueError, match="threads must be a positive integer"):
         morph(_lumpy(), _views(2), strategy="centroids", iterations=1, threads=0)
+
+
+class _FailsInOneView:
+    """Centroids, but a solver failure in the last view from the second iteration on."""
+
+    name, summary = "fails-in-one-view", "a test estimator"
+
+    def __init__(self, camera):
+        self.inner, self.camera = make_strategy("centroids"), camera
+
+    def velocity(self, mesh, camera, target, *, warm_start=None, **kw):
+        if camera is self.camera and warm_start is not None:
+            raise SolverError("the solver gave up in the last view")
+        return self.inner.velocity(mesh, camera, target, warm_start=warm_start, **kw)
+
+
+def test_an_error_in_one_view_ends_the_run_as_in_a_serial_run():
+    views = prepare_views(_views(4), None, 64, True)
+    pairs = [(v.camera, v.mask) for v in views]
+    runs = []
+    for threads in (1, 3):
+        strategy = _FailsInOneView(views[-1].camera)
+        with pytest.warns(RuntimeWarning, match="the solver gave up in the last view"):
+            runs.append(morph(_lumpy(), pairs, strategy=strategy, iterations=3, refine=None,
+                              threads=threads))  # fmt: skip
+    serial, threaded = runs
+    assert serial.stopped == threaded.stopped == "error"
+    assert serial.history[-1].iteration == threaded.history[-1].iteration == 1
+    assert threaded.message == serial.message
+    np.testing.assert_array_equal(threaded.mesh.vertices, serial.mesh.vertices)
+    assert not [t for t in threading.enumerate() if t.name.startswith("otsil-view")]
