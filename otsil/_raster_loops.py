@@ -1,4 +1,4 @@
-"""Compiled loops of the pixel strategy's cone: footprint overlaps and the cone lift.
+"""Compiled loops of the strategies' lifts: footprint overlaps, the cone lift, the point lift.
 
 :func:`footprint_pairs` (behind :func:`otsil.raster.footprint_overlaps`):
 each face's bounding-box pixels are visited once; the area of the triangle
@@ -6,7 +6,10 @@ inside a unit square is integrated in closed form along its three edges
 (Green's theorem), so no polygon is clipped. :func:`cone_weights`,
 :func:`cone_pool` and :func:`cone_spread`: the cone lift of
 ``Pixels(footprint="cone")`` (Eq. 10) and its adjoint applied straight from
-the (sample, face, area) triples, with no sparse matrix built. Loaded on
+the (sample, face, area) triples, with no sparse matrix built.
+:func:`point_pool` and :func:`point_spread`: the lift of the vertex and
+centroid strategies (Eq. 12, 14) and its adjoint, each sample's vector
+backprojected by its own Jacobian and added to its vertices. Loaded on
 first use, so that ``import otsil`` and the CLI's ``--help`` do not load numba.
 """
 
@@ -27,6 +30,8 @@ __all__ = [
     "cone_spread",
     "cone_weights",
     "footprint_pairs",
+    "point_pool",
+    "point_spread",
     "square_overlap",
 ]
 
@@ -228,3 +233,45 @@ def _image_weights(jac, v, pinv, u0, u1):
     d = jac[v, 1, 0] ** 2 + jac[v, 1, 1] ** 2 + jac[v, 1, 2] ** 2
     det = a * d - b * b
     return (d * u0 - b * u1) / det, (a * u1 - b * u0) / det
+
+
+@njit(cache=True, nogil=True)
+def point_pool(jac, pinv, corners, weight, x, n_vertices):
+    """Per-sample image vectors ``x`` (N, 2) to vertex velocities (V, 3).
+
+    Sample i's vector is backprojected at the sample with its own projection
+    Jacobian ``jac[i]`` (2, 3) — ``J⁺ = Jᵀ (J Jᵀ)⁻¹`` when ``pinv``, else ``Jᵀ``
+    (:func:`otsil.camera.backprojection_matrices`) — and added to the vertices
+    ``corners[i]`` (G per sample) with the weights ``weight[i]``.
+    """
+    out = np.zeros((n_vertices, 3))
+    for i in range(x.shape[0]):
+        w0, w1 = _image_weights(jac, i, pinv, x[i, 0], x[i, 1])
+        b0 = jac[i, 0, 0] * w0 + jac[i, 1, 0] * w1
+        b1 = jac[i, 0, 1] * w0 + jac[i, 1, 1] * w1
+        b2 = jac[i, 0, 2] * w0 + jac[i, 1, 2] * w1
+        for c in range(corners.shape[1]):
+            v, s = corners[i, c], weight[i, c]
+            out[v, 0] += s * b0
+            out[v, 1] += s * b1
+            out[v, 2] += s * b2
+    return out
+
+
+@njit(cache=True, nogil=True)
+def point_spread(jac, pinv, corners, weight, y):
+    """The adjoint of :func:`point_pool`: vertex vectors ``y`` (V, 3) to samples (N, 2)."""
+    n = jac.shape[0]
+    out = np.empty((n, 2))
+    for i in range(n):
+        t0, t1, t2 = 0.0, 0.0, 0.0
+        for c in range(corners.shape[1]):
+            v, s = corners[i, c], weight[i, c]
+            t0 += s * y[v, 0]
+            t1 += s * y[v, 1]
+            t2 += s * y[v, 2]
+        # (J⁺)ᵀ t = (J Jᵀ)⁻¹ J t: the symmetric 2×2 factor after J
+        u0 = jac[i, 0, 0] * t0 + jac[i, 0, 1] * t1 + jac[i, 0, 2] * t2
+        u1 = jac[i, 1, 0] * t0 + jac[i, 1, 1] * t1 + jac[i, 1, 2] * t2
+        out[i, 0], out[i, 1] = _image_weights(jac, i, pinv, u0, u1)
+    return out

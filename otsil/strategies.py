@@ -110,26 +110,42 @@ def _check_cell(cell: float, name: str = "source_cell", unit: str = " of pixels"
 
 
 def _sparse_blocks(blocks, rows_vertex, cols_sample, weight, shape) -> sp.spmatrix:
-    """Assemble 3×2 blocks ``weight[e] * blocks[e]`` at (vertex, sample) pairs.
-
-    When every sample owns the same number g of consecutive entries (vertices:
-    g = 1, centroids: g = 3) the CSC arrays are laid out directly instead of
-    through a COO build (``benchmarks/bench_strategies.py``).
-    """
+    """Assemble 3×2 blocks ``weight[e] * blocks[e]`` at (vertex, sample) pairs (CSR)."""
     import scipy.sparse as sp
 
     vals = blocks * weight[:, None, None]
-    n = shape[1] // 2
-    g = len(cols_sample) // n if n else 0
-    if n and g * n == len(cols_sample) and np.array_equal(cols_sample, np.repeat(np.arange(n), g)):
-        data = vals.reshape(n, g, 3, 2).transpose(0, 3, 1, 2).ravel()
-        rows = 3 * rows_vertex.reshape(n, 1, g, 1) + np.arange(3)
-        indices = np.broadcast_to(rows, (n, 2, g, 3)).ravel()
-        indptr = np.arange(0, 6 * g * n + 1, 3 * g)
-        return sp.csc_matrix((data, indices, indptr), shape=shape)
     rows = np.broadcast_to(3 * rows_vertex[:, None, None] + np.arange(3)[:, None], blocks.shape)
     cols = np.broadcast_to(2 * cols_sample[:, None, None] + np.arange(2), blocks.shape)
     return sp.csr_matrix((vals.ravel(), (rows.ravel(), cols.ravel())), shape=shape)
+
+
+def _point_lift(jac, lift: str, corners, weight, n_vertices: int) -> LinearOperator:
+    """𝔏 of the point strategies as an operator (Eq. 12, 14), with no sparse matrix built.
+
+    Sample i's image vector is backprojected at the sample with its Jacobian
+    ``jac[i]`` (the 3×2 block of :func:`otsil.camera.backprojection_matrices`)
+    and added to the vertices ``corners[i]`` with the weights ``weight[i]``
+    (both (N, G)); the compiled loops :func:`otsil._raster_loops.point_pool`
+    and :func:`~otsil._raster_loops.point_spread` apply it and its adjoint.
+    """
+    from scipy.sparse.linalg import LinearOperator
+
+    from otsil._raster_loops import point_pool, point_spread
+
+    jac = np.ascontiguousarray(jac, dtype=np.float64)
+    corners = np.ascontiguousarray(corners, dtype=np.int64)
+    weight = np.ascontiguousarray(weight, dtype=np.float64)
+    n, pinv = len(jac), lift == "pinv"
+    return LinearOperator(
+        (3 * n_vertices, 2 * n),
+        matvec=lambda x: point_pool(
+            jac, pinv, corners, weight, np.reshape(x, (n, 2)).astype(float), n_vertices
+        ).ravel(),
+        rmatvec=lambda y: point_spread(
+            jac, pinv, corners, weight, np.reshape(y, (n_vertices, 3)).astype(float)
+        ).ravel(),
+        dtype=np.float64,
+    )
 
 
 class Strategy:
@@ -305,9 +321,8 @@ class Vertices(Strategy):
         v = mesh.vertices
         uv, _ = camera.project(v)
         n = len(v)
-        blocks = backprojection_matrices(camera.jacobian(v), self.lift)
-        idx = np.arange(n)
-        lift = _sparse_blocks(blocks, idx, idx, np.ones(n), (3 * n, 2 * n))
+        own = np.arange(n)[:, None]
+        lift = _point_lift(camera.jacobian(v), self.lift, own, np.ones((n, 1)), n)
         return Samples(uv, np.full(n, 1.0 / n), self.p, lift, self.lift)
 
 
@@ -378,15 +393,12 @@ class Centroids(Strategy):
             masses = area / area.sum()
         else:
             masses = np.full(n_f, 1.0 / n_f)
-        blocks = backprojection_matrices(camera.jacobian(centroids), self.lift)
-        vert = f.ravel()
-        sample = np.repeat(np.arange(n_f), 3)
+        corners = np.ascontiguousarray(f, dtype=np.int64)
         if self.lift == "transpose":
-            weight = np.full(3 * n_f, 1.0 / 3.0)
+            weight = np.full((n_f, 3), 1.0 / 3.0)
         else:
-            valence = np.bincount(vert, minlength=n_v)
-            weight = 1.0 / valence[vert]
-        lift = _sparse_blocks(blocks[sample], vert, sample, weight, (3 * n_v, 2 * n_f))
+            weight = 1.0 / np.bincount(corners.ravel(), minlength=n_v)[corners]
+        lift = _point_lift(camera.jacobian(centroids), self.lift, corners, weight, n_v)
         return Samples(uv, masses, self.p, lift, self.lift)
 
 

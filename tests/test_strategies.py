@@ -195,6 +195,23 @@ def test_adjoint_consistency(name, lift):
     np.testing.assert_allclose(s.lift.T @ w, lt_w, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("name", ["vertices", "centroids"])
+@pytest.mark.parametrize("lift", ["pinv", "transpose"])
+def test_point_lift_matches_its_matrix_by_hand(name, lift):
+    """The compiled lift applied to every unit vector gives the matrix assembled by hand
+    (each row of 𝔏 is the adjoint by hand of a unit vertex vector)."""
+    rng = np.random.default_rng(11)
+    mesh = random_mesh(rng, subdivisions=1)
+    camera = random_camera(rng)
+    s = make_strategy(name, lift=lift).sample(mesh, camera)
+    n_rows = 3 * mesh.n_vertices
+    by_hand = np.stack([_adjoint_by_hand(name, lift, mesh, camera, e) for e in np.eye(n_rows)])
+    got = np.column_stack([s.lift @ e for e in np.eye(2 * s.n)])
+    scale = np.abs(by_hand).max()
+    np.testing.assert_allclose(got, by_hand, rtol=0, atol=1e-12 * scale)
+    assert np.count_nonzero(np.abs(by_hand) > 1e-9 * scale) > n_rows  # not a trivial matrix
+
+
 def two_layer_mesh():
     """Two parallel squares, each of two triangles, one behind the other."""
     quad = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0]], float)
