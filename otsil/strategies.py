@@ -2,7 +2,7 @@
 
 A strategy turns the source mesh, seen by a camera, into a discrete 2D
 distribution ``S(θ)`` (positions in that camera's pixel units, masses summing
-to one, a cost exponent p) and a sparse lifting operator 𝔏 of shape
+to one, a cost exponent p) and a linear lifting operator 𝔏 of shape
 (3V, 2N) taking stacked per-sample image vectors ``[u₀x, u₀y, u₁x, …]`` to
 stacked vertex vectors ``[v₀x, v₀y, v₀z, v₁x, …]``.
 
@@ -32,13 +32,12 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import numpy as np
 
-from otsil.camera import DEFAULT_LIFT, LIFT_MODES, Camera, backprojection_matrices
+from otsil.camera import DEFAULT_LIFT, LIFT_MODES, Camera
 from otsil.diffrast import DiffRast
 from otsil.estimator import STRATEGIES, Target, VelocityEstimate, VelocityEstimator, register
 from otsil.mesh import Mesh
 
 if TYPE_CHECKING:  # scipy.sparse is imported where used, so the CLI starts without it
-    import scipy.sparse as sp
     from scipy.sparse.linalg import LinearOperator
 
 __all__ = [
@@ -109,24 +108,16 @@ def _check_cell(cell: float, name: str = "source_cell", unit: str = " of pixels"
         raise ValueError(f"{name} must be a non-negative number{unit}, got {cell!r}")
 
 
-def _sparse_blocks(blocks, rows_vertex, cols_sample, weight, shape) -> sp.spmatrix:
-    """Assemble 3×2 blocks ``weight[e] * blocks[e]`` at (vertex, sample) pairs (CSR)."""
-    import scipy.sparse as sp
-
-    vals = blocks * weight[:, None, None]
-    rows = np.broadcast_to(3 * rows_vertex[:, None, None] + np.arange(3)[:, None], blocks.shape)
-    cols = np.broadcast_to(2 * cols_sample[:, None, None] + np.arange(2), blocks.shape)
-    return sp.csr_matrix((vals.ravel(), (rows.ravel(), cols.ravel())), shape=shape)
-
-
-def _point_lift(jac, lift: str, corners, weight, n_vertices: int) -> LinearOperator:
+def _point_lift(jac, lift: str, corners, weight, n_vertices: int, samples=None) -> LinearOperator:
     """𝔏 of the point strategies as an operator (Eq. 12, 14), with no sparse matrix built.
 
-    Sample i's image vector is backprojected at the sample with its Jacobian
+    Point i's image vector is backprojected at the point with its Jacobian
     ``jac[i]`` (the 3×2 block of :func:`otsil.camera.backprojection_matrices`)
     and added to the vertices ``corners[i]`` with the weights ``weight[i]``
-    (both (N, G)); the compiled loops :func:`otsil._raster_loops.point_pool`
+    (both (K, G)); the compiled loops :func:`otsil._raster_loops.point_pool`
     and :func:`~otsil._raster_loops.point_spread` apply it and its adjoint.
+    The points are the samples, or with ``samples = (sample, N)`` the pixel
+    strategy's fragments, point i taking the vector of sample ``sample[i]``.
     """
     from scipy.sparse.linalg import LinearOperator
 
@@ -135,17 +126,21 @@ def _point_lift(jac, lift: str, corners, weight, n_vertices: int) -> LinearOpera
     jac = np.ascontiguousarray(jac, dtype=np.float64)
     corners = np.ascontiguousarray(corners, dtype=np.int64)
     weight = np.ascontiguousarray(weight, dtype=np.float64)
-    n, pinv = len(jac), lift == "pinv"
-    return LinearOperator(
-        (3 * n_vertices, 2 * n),
-        matvec=lambda x: point_pool(
-            jac, pinv, corners, weight, np.reshape(x, (n, 2)).astype(float), n_vertices
-        ).ravel(),
-        rmatvec=lambda y: point_spread(
-            jac, pinv, corners, weight, np.reshape(y, (n_vertices, 3)).astype(float)
-        ).ravel(),
-        dtype=np.float64,
-    )
+    k, pinv = len(jac), lift == "pinv"
+    sample, n = samples if samples is not None else (None, k)
+
+    def matvec(x):
+        u = np.reshape(x, (n, 2)).astype(float)
+        return point_pool(jac, pinv, corners, weight, u if sample is None else u[sample],
+                          n_vertices).ravel()  # fmt: skip
+
+    def rmatvec(y):
+        out = point_spread(jac, pinv, corners, weight, np.reshape(y, (n_vertices, 3)).astype(float))
+        if sample is not None:  # each sample sums its fragments
+            out = np.column_stack([np.bincount(sample, out[:, c], minlength=n) for c in (0, 1)])
+        return out.ravel()
+
+    return LinearOperator((3 * n_vertices, 2 * n), matvec=matvec, rmatvec=rmatvec, dtype=float)
 
 
 class Strategy:
@@ -422,10 +417,10 @@ class _PixelFragments:
     scale: np.ndarray  # transport pixels per rendering pixel, (sx, sy)
     sample: np.ndarray  # (K,) sample of each fragment
     face: np.ndarray  # (K,) face of each fragment
-    blocks: np.ndarray  # (K, 3, 2) backprojection at each fragment's point ("centre"),
-    # or (V, 2, 3) projection Jacobian at each vertex ("cone", with weight)
+    blocks: np.ndarray  # (K, 2, 3) projection Jacobian at each fragment's point ("centre"),
+    # or (V, 2, 3) at each vertex ("cone", with weight)
     weight: np.ndarray | None = None  # (K,) overlap area ("cone"); None: 1 each ("centre")
-    lift: str = DEFAULT_LIFT  # "cone": how the kernels backproject with the Jacobians
+    lift: str = DEFAULT_LIFT  # how the lift's kernels backproject with the Jacobians
 
 
 @dataclass(frozen=True, eq=False)
@@ -682,9 +677,11 @@ class Pixels(Strategy):
         keep = s >= 0
         s, face, depth = s[keep], frag.face[keep], frag.depth[keep]
         fcentre = np.column_stack([frag.pixel[keep] % w + 0.5, frag.pixel[keep] // w + 0.5])
-        points = render_cam.unproject(fcentre, depth)
-        blocks = backprojection_matrices(camera.jacobian(points), self.lift)
-        return _PixelFragments(positions, sample_of_pixel, shape, scale, s, face, blocks)
+        points = render_cam.unproject(fcentre, depth)  # backprojected by the lift's kernels
+        return _PixelFragments(
+            positions, sample_of_pixel, shape, scale, s, face, camera.jacobian(points),
+            lift=self.lift,
+        )  # fmt: skip
 
     @staticmethod
     def _lift(
@@ -695,8 +692,7 @@ class Pixels(Strategy):
         ``active`` (bool per sample, with ``average="moving"``) names the moving
         pixels.
         """
-        import scipy.sparse as sp
-        from scipy.sparse.linalg import LinearOperator, aslinearoperator
+        from scipy.sparse.linalg import LinearOperator
 
         s, face, blocks = frags.sample, frags.face, frags.blocks
         n_v, n_f, n = mesh.n_vertices, mesh.n_faces, len(frags.positions)
@@ -730,21 +726,13 @@ class Pixels(Strategy):
         count = np.bincount(face, weights=a, minlength=n_f)
         weight = a if average == "sum" else a / count[face]
         # vertex = mean over its covered faces (or all its faces, "sum")
-        covered = count > 0
-        corners = mesh.faces[covered]
-        n_cov = np.bincount((mesh.faces if average == "sum" else corners).ravel(), minlength=n_v)
-        to_faces = _sparse_blocks(blocks, face, s, weight, (3 * n_f, 2 * n))
-        # column (f, k) of a covered face f holds component k of its three corners,
-        # weighted by 1 / (the vertex's count)
-        indices = np.broadcast_to(
-            3 * corners[:, None, :] + np.arange(3)[:, None], (len(corners), 3, 3)
-        )
-        data = np.broadcast_to((1.0 / n_cov[corners])[:, None, :], indices.shape)
-        indptr = np.concatenate([[0], np.cumsum(np.repeat(3 * covered, 3))])
-        to_vertices = sp.csc_matrix(
-            (data.ravel(), indices.ravel(), indptr), shape=(3 * n_v, 3 * n_f)
-        )
-        return aslinearoperator(to_vertices) @ aslinearoperator(to_faces)
+        covered = mesh.faces if average == "sum" else mesh.faces[count > 0]
+        n_cov = np.bincount(covered.ravel(), minlength=n_v)
+        # each fragment is a point of the lift: its pixel's vector, backprojected with the
+        # Jacobian at the fragment, goes to its face's corners with weight / (their count)
+        corners = np.ascontiguousarray(mesh.faces[face], dtype=np.int64)
+        per_corner = weight[:, None] / n_cov[corners]
+        return _point_lift(blocks, frags.lift, corners, per_corner, n_v, (s, n))
 
 
 @dataclass(frozen=True)

@@ -281,6 +281,38 @@ def test_pixel_vertex_velocity_is_mean_of_adjacent_face_velocities():
     np.testing.assert_allclose(got, expected, rtol=1e-8, atol=1e-12)
 
 
+@pytest.mark.parametrize("average", ["all", "sum"])
+@pytest.mark.parametrize("lift", ["pinv", "transpose"])
+def test_pixel_lift_adjoint_is_its_transpose_by_hand(average, lift):
+    """The pixel lift's adjoint against the adjoint assembled from its columns (every unit
+    sample vector through the forward operator), and each column against Eq. 10 by hand:
+    face ``f``'s corners receive ``J(p)ᵀ (J Jᵀ)⁻¹ u`` (or ``J(p)ᵀ u``) at its point ``p``
+    under the pixel, weighted by the face's pooling and divided by the corner's count."""
+    rng = np.random.default_rng(3)
+    mesh = random_mesh(rng, subdivisions=1)
+    camera = random_camera(rng, resolution=40)
+    strategy = Pixels(resolution=None, average=average, lift=lift)
+    s = strategy.sample(mesh, camera)
+    frags = s.fragments
+    full = np.column_stack([s.lift @ e for e in np.eye(2 * s.n)])
+    w = rng.normal(size=3 * mesh.n_vertices)
+    np.testing.assert_allclose(s.lift.T @ w, full.T @ w, rtol=1e-9, atol=1e-12)
+    count = np.bincount(frags.face, minlength=mesh.n_faces)
+    faces = mesh.faces if average == "sum" else mesh.faces[count > 0]
+    n_cov = np.bincount(faces.ravel(), minlength=mesh.n_vertices)
+    i = int(np.argmax(np.bincount(frags.sample)))  # a sample with several fragments
+    for comp in range(2):
+        expected = np.zeros((mesh.n_vertices, 3))
+        for k in np.flatnonzero(frags.sample == i):
+            jac = frags.blocks[k]
+            back = np.linalg.pinv(jac) if lift == "pinv" else jac.T
+            weight = 1.0 if average == "sum" else 1.0 / count[frags.face[k]]
+            for v in mesh.faces[frags.face[k]]:
+                expected[v] += weight / n_cov[v] * back[:, comp]
+        np.testing.assert_allclose(full[:, 2 * i + comp], expected.ravel(), atol=1e-12)
+    assert np.count_nonzero(full[:, 2 * i]) >= 9  # the sample reaches several faces
+
+
 def test_registry_and_bad_names():
     assert {"pixels", "vertices", "centroids"} <= set(STRATEGIES)
     assert make_strategy("vertices").p == 2
