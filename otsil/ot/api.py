@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from otsil.ot.exact import ExactOptions, solve_exact
-from otsil.ot.multiscale import MultiscaleOptions, MultiscaleState, solve_multiscale_with
+from otsil.ot.multiscale import MultiscaleOptions, MultiscaleState, solve_checked
 from otsil.ot.options import make_options, option_names
 from otsil.ot.result import DualPotentials, TransportResult, check_problem
 from otsil.ot.sinkhorn import SinkhornOptions, solve_sinkhorn
@@ -66,7 +66,7 @@ class Solver:
 SOLVERS: dict[str, Solver] = {
     "exact": Solver("exact", ExactOptions, solve_exact, DualPotentials),
     "sinkhorn": Solver("sinkhorn", SinkhornOptions, solve_sinkhorn, DualPotentials),
-    "multiscale": Solver("multiscale", MultiscaleOptions, solve_multiscale_with, MultiscaleState),
+    "multiscale": Solver("multiscale", MultiscaleOptions, solve_checked, MultiscaleState),
     "w1": Solver("w1", W1Options, solve_w1, None, (1,)),
 }
 

@@ -68,7 +68,13 @@ from otsil.ot.options import make_options
 from otsil.ot.result import TransportResult, check_problem
 from otsil.ot.sinkhorn import ScalingRules, SparseKernel, _inverse, _log_safe, scale
 
-__all__ = ["MultiscaleOptions", "MultiscaleState", "solve_multiscale", "solve_multiscale_with"]
+__all__ = [
+    "MultiscaleOptions",
+    "MultiscaleState",
+    "solve_checked",
+    "solve_multiscale",
+    "solve_multiscale_with",
+]
 
 #: The coarse pairs of a fine point are kept within ``exp(−_MID_MARGIN · truncate)`` of its
 #: best before they are expanded into their children (the children spread around them).
@@ -677,14 +683,23 @@ def solve_multiscale_with(
     x, a, y, b, p: int, options: MultiscaleOptions, *, warm_start=None, return_plan: bool = True
 ) -> TransportResult:
     """:func:`solve_multiscale` with its options as a :class:`MultiscaleOptions`."""
-    t0 = time.perf_counter()
     if isinstance(p, bool) or p not in (1, 2):
         raise ValueError(f"p must be 1 or 2, got {p}")
+    x, a, y, b, p = check_problem(x, a, y, b, p)
+    return solve_checked(x, a, y, b, p, options, warm_start=warm_start, return_plan=return_plan)
+
+
+def solve_checked(
+    x, a, y, b, p: int, options: MultiscaleOptions, *, warm_start=None, return_plan: bool = True
+) -> TransportResult:
+    """:func:`solve_multiscale_with` on a problem that :func:`otsil.ot.result.check_problem`
+    has checked already (what :func:`otsil.transport` calls: the check copies and scans
+    both clouds, the target's hundreds of thousands of pixels every iteration)."""
+    t0 = time.perf_counter()
     if warm_start is not None and not isinstance(warm_start, MultiscaleState):
         raise TypeError(
             f"warm_start must be a MultiscaleState (result.state), got {type(warm_start)}"
         )
-    x, a, y, b, p = check_problem(x, a, y, b, p)
     target, src, diameter = _pyramids(x, a, y, b, options, warm_start)
     pyr, truncate = (src, target.pyramid), options.truncation(p)
     top = len(target.sizes)

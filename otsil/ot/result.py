@@ -155,7 +155,7 @@ def check_distribution(points, masses, name: str) -> tuple[np.ndarray, np.ndarra
         raise ValueError(f"{name} positions must have shape (N, 2), got {x.shape}")
     if len(x) == 0:
         raise ValueError(f"{name} distribution is empty: it has no points")
-    if not np.all(np.isfinite(x)):
+    if not _all_finite(x):
         raise ValueError(f"{name} positions contain NaN or infinite values")
     if masses is None:
         a = np.full(len(x), 1.0 / len(x))
@@ -165,13 +165,19 @@ def check_distribution(points, masses, name: str) -> tuple[np.ndarray, np.ndarra
             raise ValueError(
                 f"{name} masses must have shape ({len(x)},) to match its positions, got {a.shape}"
             )
-        if not np.all(np.isfinite(a)) or np.any(a < 0):
+        if not (_all_finite(a) and a.min() >= 0):
             raise ValueError(f"{name} masses must be finite and non-negative")
         total = a.sum()
         if total <= 0:
             raise ValueError(f"{name} distribution is empty: its masses sum to zero")
         a = a / total
     return x, a
+
+
+def _all_finite(v: np.ndarray) -> bool:
+    """Whether a non-empty float array holds no NaN or infinity: its minimum and maximum
+    are finite (a NaN propagates into both), two reductions without a boolean temporary."""
+    return bool(np.isfinite(v.min()) and np.isfinite(v.max()))
 
 
 def check_problem(x, a, y, b, p):
