@@ -68,16 +68,6 @@ def _row_counts(ptr, s_ptr):
     return out
 
 
-@njit(cache=True, nogil=True)
-def _row_of_entries(ptr):
-    """The row of each entry of a CSR pattern."""
-    out = np.empty(ptr[-1], dtype=np.int64)
-    for i in range(len(ptr) - 1):
-        for k in range(ptr[i], ptr[i + 1]):
-            out[k] = i
-    return out
-
-
 @njit(cache=True, nogil=True, inline="always")
 def _pair(xi, yj, scale):
     """Cost and clipped log-kernel of one pair: ``xi = (x0, x1, f_i)``, ``yj = (y0, y1, g_j)``,
@@ -117,35 +107,90 @@ def _inherit(ptr, cols, s_ptr, src, tgt, scale):
 
 
 @njit(cache=True, nogil=True)
-def _expand(pattern, keep, t_ptr, src, tgt, scale):
-    """The kept coarse columns of each row replaced by their children (``t_ptr``);
-    ``pattern = (ptr, cols)``, the others as in :func:`_inherit`."""
-    ptr, cols = pattern
-    x0, x1, f = src
-    y0, y1, g = tgt
-    n = len(ptr) - 1
+def _mid_log_weights(ptr, cols, s_ptr, src, tgt, scale):
+    """Each child row against its parent's columns: the pairs' log-weights
+    ``log aw_i + s_ij + log bw_j`` (``s`` the clipped log-kernel of :func:`_pair`), and
+    their row and column maxima; ``src = (x0, x1, f, log aw)``, ``tgt = (y0, y1, g, log bw)``,
+    the pairs laid out as :func:`_inherit` lays them out (pointer returned)."""
+    x0, x1, f, la = src
+    y0, y1, g, lb = tgt
+    out_ptr = _row_counts(ptr, s_ptr)
+    lw = np.empty(out_ptr[-1])
+    rmax = np.full(s_ptr[-1], -np.inf)
+    cmax = np.full(len(g), -np.inf)
+    for big in range(len(s_ptr) - 1):
+        for i in range(s_ptr[big], s_ptr[big + 1]):
+            t = out_ptr[i]
+            m = -np.inf
+            for k in range(ptr[big], ptr[big + 1]):
+                j = cols[k]
+                _, s = _pair((x0[i], x1[i], f[i]), (y0[j], y1[j], g[j]), scale)
+                w = la[i] + s + lb[j]
+                lw[t] = w
+                m = max(m, w)
+                if w > cmax[j]:
+                    cmax[j] = w
+                t += 1
+            rmax[i] = m
+    return out_ptr, lw, rmax, cmax
+
+
+@njit(cache=True, nogil=True)
+def _expand_kept(mid, s_ptr, t_ptr, fine, scale, log_cut):
+    """The kept pairs of :func:`_mid_log_weights` (log-weight within ``log_cut`` of their
+    row's or column's largest) replaced by the children of their columns (``t_ptr``),
+    with each fine pair's cost and kernel, and the c-transform sums.
+
+    ``mid = (ptr, cols, mptr, lw, rmax, cmax)``; ``fine = (src, tgt, masses, weights)``
+    with ``src = (x0, x1, f)``, ``tgt = (y0, y1, g)``, ``masses = (a, b)`` and the positive
+    ``weights = (aw, bw)``. Returns ``(ptr, cols, cost, w, rsum, csum, rmax, cmax)``:
+    ``w`` the weights ``aw_i K_ij bw_j``, ``rsum = Σ_j K_ij b_j``, ``csum = Σ_i K_ij a_i``
+    and the weights' row and column maxima.
+    """
+    ptr, cols, mptr, lw, lrmax, lcmax = mid
+    (x0, x1, f), (y0, y1, g), (a, b), (aw, bw) = fine
+    n = len(mptr) - 1
     out_ptr = np.empty(n + 1, dtype=np.int64)
     out_ptr[0] = 0
-    for i in range(n):
-        cnt = 0
-        for k in range(ptr[i], ptr[i + 1]):
-            if keep[k]:
-                cnt += t_ptr[cols[k] + 1] - t_ptr[cols[k]]
-        out_ptr[i + 1] = out_ptr[i] + cnt
+    for big in range(len(s_ptr) - 1):  # count the children of the kept pairs
+        for i in range(s_ptr[big], s_ptr[big + 1]):
+            cnt = 0
+            t = mptr[i]
+            for k in range(ptr[big], ptr[big + 1]):
+                if lw[t] >= log_cut + lrmax[i] or lw[t] >= log_cut + lcmax[cols[k]]:
+                    cnt += t_ptr[cols[k] + 1] - t_ptr[cols[k]]
+                t += 1
+            out_ptr[i + 1] = out_ptr[i] + cnt
     total = out_ptr[n]
     out_cols = np.empty(total, dtype=np.int64)
     cost = np.empty(total)
-    s = np.empty(total)
-    for i in range(n):
-        t = out_ptr[i]
-        for k in range(ptr[i], ptr[i + 1]):
-            if not keep[k]:
-                continue
-            for j in range(t_ptr[cols[k]], t_ptr[cols[k] + 1]):
-                out_cols[t] = j
-                cost[t], s[t] = _pair((x0[i], x1[i], f[i]), (y0[j], y1[j], g[j]), scale)
+    w = np.empty(total)
+    rsum = np.zeros(n)
+    csum = np.zeros(len(g))
+    rmax = np.zeros(n)
+    cmax = np.zeros(len(g))
+    for big in range(len(s_ptr) - 1):
+        for i in range(s_ptr[big], s_ptr[big + 1]):
+            o = out_ptr[i]
+            t = mptr[i]
+            r, m = 0.0, 0.0
+            for k in range(ptr[big], ptr[big + 1]):
+                jc = cols[k]
+                if lw[t] >= log_cut + lrmax[i] or lw[t] >= log_cut + lcmax[jc]:
+                    for j in range(t_ptr[jc], t_ptr[jc + 1]):
+                        c, s = _pair((x0[i], x1[i], f[i]), (y0[j], y1[j], g[j]), scale)
+                        kv = np.exp(s)
+                        r += kv * b[j]
+                        csum[j] += kv * a[i]
+                        wv = bw[j] * kv * aw[i]
+                        out_cols[o], cost[o], w[o] = j, c, wv
+                        m = max(m, wv)
+                        if wv > cmax[j]:
+                            cmax[j] = wv
+                        o += 1
                 t += 1
-    return out_ptr, out_cols, cost, s
+            rsum[i], rmax[i] = r, m
+    return out_ptr, out_cols, cost, w, rsum, csum, rmax, cmax
 
 
 @njit(cache=True, nogil=True)
@@ -193,16 +238,6 @@ def _maxima(ptr, cols, w, ncols):
                 cmax[cols[k]] = v
         rmax[i] = m
     return rmax, cmax
-
-
-@njit(cache=True, nogil=True)
-def _kept(ptr, cols, w, rmax, cmax, cut):
-    keep = np.empty(len(w), dtype=np.bool_)
-    for i in range(len(ptr) - 1):
-        r = cut * rmax[i]
-        for k in range(ptr[i], ptr[i + 1]):
-            keep[k] = w[k] >= r or w[k] >= cut * cmax[cols[k]]
-    return keep
 
 
 @njit(cache=True, nogil=True)
@@ -257,19 +292,16 @@ def refine_pairs(ptr, cols, s_ptr, t_ptr, src, tgt, *, f, coarse, gc, g, eps, p,
     yc0, yc1, _, bcw = coarse
     y0, y1, b, bw = tgt
     scale = (1.0 / eps, p)
-    mptr, mcols, _, s = _inherit(ptr, cols, s_ptr, (x0, x1, f), (yc0, yc1, gc), scale)
-    np.exp(s, out=s)
-    w = bcw[mcols]
-    w *= s
-    w *= aw[_row_of_entries(mptr)]
-    keep = _kept(mptr, mcols, w, *_maxima(mptr, mcols, w, len(gc)), cut_mid)
-    fine = _expand((mptr, mcols), keep, t_ptr, (x0, x1, f), (y0, y1, g), scale)
-    fptr, fcols, cost, kern = fine
-    del mptr, mcols, w, keep
-    np.exp(kern, out=kern)
-    rsum, csum, rmax, cmax = _sums_and_weights((fptr, fcols), kern, (a, b), (aw, bw), len(g))
-    kept = _compact((fptr, fcols), cost, kern, (rmax, cmax), cut)
-    out_ptr, out_cols, out_rows, out_cost, _ = kept
+    # the partners' selection compares log-weights: no kernel value is formed for them
+    lsrc, ltgt = (x0, x1, f, np.log(aw)), (yc0, yc1, gc, np.log(bcw))
+    mptr, lw, lrmax, lcmax = _mid_log_weights(ptr, cols, s_ptr, lsrc, ltgt, scale)
+    mid = (ptr, cols, mptr, lw, lrmax, lcmax)
+    fine = ((x0, x1, f), (y0, y1, g), (a, b), (aw, bw))
+    fptr, fcols, cost, w, rsum, csum, rmax, cmax = _expand_kept(
+        mid, s_ptr, t_ptr, fine, scale, np.log(cut_mid)
+    )
+    del mid, lw
+    out_ptr, out_cols, out_rows, out_cost, _ = _compact((fptr, fcols), cost, w, (rmax, cmax), cut)
     return out_ptr, out_cols, out_rows, out_cost, rsum, csum
 
 
@@ -427,12 +459,11 @@ def support_c_transform(pattern, s_range, t_range, src, tgt, p):
 #: cached by a default run and announce a compile at every start.
 KERNELS = (
     _row_counts,
-    _row_of_entries,
     _inherit,
-    _expand,
+    _mid_log_weights,
+    _expand_kept,
     _sums_and_weights,
     _maxima,
-    _kept,
     _compact,
     grid_cells,
     group_by,
