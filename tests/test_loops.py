@@ -146,6 +146,21 @@ def test_bin_sums_masses_and_centroids_per_cell(spread):
         np.testing.assert_allclose(c[i], (w[:, None] * x[members]).sum(0) / w.sum(), rtol=1e-12)
 
 
+@pytest.mark.parametrize("w", [1.0, 1.5, 1.9])
+def test_relaxed_columns_clip_where_the_product_under_or_overflows(w):
+    """``1 / (c v)`` against the reference's ``(1 / c) / v`` where ``c v`` leaves the
+    doubles: the ratio is clipped to [1e-100, 1e100] in both."""
+    from otsil.ot.sinkhorn import _relaxed
+
+    v = np.array([1e-50, 1e50, 1e-50, 1e50, 2.0, 3.0])
+    c = np.array([1e-300, 1e300, 1e-250, 1e250, 0.0, 0.5])
+    with np.errstate(over="ignore", under="ignore"):  # the reference's ratios leave the doubles
+        expected = _relaxed(v, np.divide(1.0, c, out=v.copy(), where=c > 0), w)
+    got, lo, hi = _loops.relaxed_columns(v, c, w)
+    np.testing.assert_allclose(got, expected, rtol=1e-13)
+    assert (lo, hi) == (got.min(), got.max())
+
+
 @settings(deadline=None, max_examples=20)
 @given(seed=st.integers(0, 2**16), w=st.sampled_from([1.0, 1.5, 1.6, 1.9]))
 def test_sweep_vector_loops_match_numpy(seed, w):

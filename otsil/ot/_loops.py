@@ -407,18 +407,30 @@ def column_error(b, v, c):
 def relaxed_columns(v, c, w):
     """The column scaling over-relaxed from ``v``: ``v r^w`` with ``r = (1/c) / v`` clipped
     to [1e-100, 1e100] (``r = 1`` for an empty column, ``c = 0``), ``r^1.5`` as
-    ``r √r``; returns it (a new array) with its minimum and maximum."""
+    ``r √r``; returns it (a new array) with its minimum and maximum.
+
+    ``r`` is formed as ``1 / (c v)``, one division instead of two (the division's
+    throughput bounds this loop); a product ``c v`` that underflows is a ratio above
+    the clip. The extremes are taken in a second loop, which keeps the first one
+    free of reductions.
+    """
     out = np.empty(len(v))
+    for j in range(len(v)):
+        if w == 1.0:  # plain: the exact scaling
+            out[j] = 1.0 / c[j] if c[j] > 0 else v[j]
+            continue
+        if c[j] > 0:
+            cv = c[j] * v[j]
+            r = 1.0 / cv if cv > 0 else 1e100
+        else:
+            r = 1.0
+        r = min(max(r, 1e-100), 1e100)
+        r = r * np.sqrt(r) if w == 1.5 else r**w
+        out[j] = r * v[j]
     lo, hi = np.inf, 0.0
     for j in range(len(v)):
-        new = 1.0 / c[j] if c[j] > 0 else v[j]
-        if w != 1.0:
-            r = min(max(new / v[j], 1e-100), 1e100)
-            r = r * np.sqrt(r) if w == 1.5 else r**w
-            new = r * v[j]
-        out[j] = new
-        lo = min(lo, new)
-        hi = max(hi, new)
+        lo = min(lo, out[j])
+        hi = max(hi, out[j])
     return out, lo, hi
 
 
