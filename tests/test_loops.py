@@ -178,4 +178,6 @@ def test_sweep_vector_loops_match_numpy(seed, w):
     assert (lo, hi) == (got.min(), got.max())
     err = np.abs(b * v * c - b).sum()
     assert _loops.column_error(b, v, c) == pytest.approx(err, rel=1e-12)
-    np.testing.assert_array_equal(_loops.inverse(c.copy()), _inverse(c))
+    inv, hi = _loops.inverse(c.copy())
+    np.testing.assert_array_equal(inv, _inverse(c))
+    assert hi == _inverse(c).max()

@@ -387,10 +387,14 @@ def group_by(par, n_groups):
 
 @njit(cache=True, nogil=True)
 def inverse(r):
-    """``1 / r`` in place, 0 where ``r`` is 0 (an empty row); returns ``r``."""
+    """``1 / r`` in place, 0 where ``r`` is 0 (an empty row); returns ``r`` and its maximum
+    (taken in a second loop, which keeps the first one free of reductions)."""
     for i in range(len(r)):
         r[i] = 1.0 / r[i] if r[i] > 0 else 0.0
-    return r
+    hi = 0.0
+    for i in range(len(r)):
+        hi = max(hi, r[i])
+    return r, hi
 
 
 @njit(cache=True, nogil=True)

@@ -265,10 +265,14 @@ class SparseKernel:
         self.Kt = self.K.T  # a CSC view sharing ``data``: its mat-vec is as fast, no copy
         self.lu, self.lv = np.zeros(self.shape[0]), np.zeros(self.shape[1])
         self._v_range = (None, 1.0, 1.0)  # the last relaxed column scaling, its min and max
+        self._u_max = (None, 1.0)  # the last exact row scaling and its max
 
     def row_scaling(self, v: np.ndarray) -> np.ndarray:
-        """The exact row scaling ``1 / K (b v)`` (0 on empty rows)."""
-        return _loops.inverse(self.K @ (self.b * v))
+        """The exact row scaling ``1 / K (b v)`` (0 on empty rows; its maximum is kept for
+        :meth:`should_absorb`)."""
+        u, hi = _loops.inverse(self.K @ (self.b * v))
+        self._u_max = (u, hi)
+        return u
 
     def col_sums(self, u: np.ndarray) -> np.ndarray:
         """``c = Kᵀ (a u)``: the plan's column sums are ``b v c``."""
@@ -296,7 +300,10 @@ class SparseKernel:
         last, lo, hi = self._v_range
         if last is not v:  # not the scaling this kernel last relaxed: measure it
             lo, hi = v.min(), v.max()
-        return bool(hi > 1e50 or lo < 1e-50 or u.max() > 1e50)
+        last_u, u_hi = self._u_max
+        if last_u is not u:  # likewise for the row scaling
+            u_hi = u.max()
+        return bool(hi > 1e50 or lo < 1e-50 or u_hi > 1e50)
 
     def absorb(self, u: np.ndarray, v: np.ndarray) -> None:
         self.data *= u[self.rows]
