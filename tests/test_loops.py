@@ -156,8 +156,9 @@ def test_relaxed_columns_clip_where_the_product_under_or_overflows(w):
     c = np.array([1e-300, 1e300, 1e-250, 1e250, 0.0, 0.5])
     with np.errstate(over="ignore", under="ignore"):  # the reference's ratios leave the doubles
         expected = _relaxed(v, np.divide(1.0, c, out=v.copy(), where=c > 0), w)
-    got, lo, hi = _loops.relaxed_columns(v, c, w)
+    got, bgot, lo, hi = _loops.relaxed_columns(v, c, w, np.full(len(v), 0.25))
     np.testing.assert_allclose(got, expected, rtol=1e-13)
+    np.testing.assert_array_equal(bgot, 0.25 * got)
     assert (lo, hi) == (got.min(), got.max())
 
 
@@ -173,11 +174,13 @@ def test_sweep_vector_loops_match_numpy(seed, w):
     c[rng.random(n) < 0.1] = 0.0  # empty columns keep their scaling
     b = rng.uniform(0, 1, n)
     expected = _relaxed(v, np.divide(1.0, c, out=v.copy(), where=c > 0), w)
-    got, lo, hi = _loops.relaxed_columns(v, c, w)
+    got, bgot, lo, hi = _loops.relaxed_columns(v, c, w, b)
     np.testing.assert_allclose(got, expected, rtol=1e-13)
+    np.testing.assert_array_equal(bgot, b * got)
     assert (lo, hi) == (got.min(), got.max())
     err = np.abs(b * v * c - b).sum()
     assert _loops.column_error(b, v, c) == pytest.approx(err, rel=1e-12)
-    inv, hi = _loops.inverse(c.copy())
+    inv, binv, hi = _loops.inverse(c.copy(), b)
     np.testing.assert_array_equal(inv, _inverse(c))
+    np.testing.assert_array_equal(binv, b * _inverse(c))
     assert hi == _inverse(c).max()

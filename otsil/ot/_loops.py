@@ -386,15 +386,18 @@ def group_by(par, n_groups):
 
 
 @njit(cache=True, nogil=True)
-def inverse(r):
-    """``1 / r`` in place, 0 where ``r`` is 0 (an empty row); returns ``r`` and its maximum
-    (taken in a second loop, which keeps the first one free of reductions)."""
+def inverse(r, a):
+    """``1 / r`` in place, 0 where ``r`` is 0 (an empty row); returns ``r``, ``a r`` (a new
+    array: the next mat-vec's input) and the maximum of ``r`` (taken in a second loop,
+    which keeps the first one free of reductions)."""
+    ar = np.empty(len(r))
     for i in range(len(r)):
         r[i] = 1.0 / r[i] if r[i] > 0 else 0.0
+        ar[i] = a[i] * r[i]
     hi = 0.0
     for i in range(len(r)):
         hi = max(hi, r[i])
-    return r, hi
+    return r, ar, hi
 
 
 @njit(cache=True, nogil=True)
@@ -408,10 +411,11 @@ def column_error(b, v, c):
 
 
 @njit(cache=True, nogil=True)
-def relaxed_columns(v, c, w):
+def relaxed_columns(v, c, w, b):
     """The column scaling over-relaxed from ``v``: ``v r^w`` with ``r = (1/c) / v`` clipped
     to [1e-100, 1e100] (``r = 1`` for an empty column, ``c = 0``), ``r^1.5`` as
-    ``r √r``; returns it (a new array) with its minimum and maximum.
+    ``r √r``; returns it (a new array), its product with ``b`` (the next mat-vec's
+    input), and its minimum and maximum.
 
     ``r`` is formed as ``1 / (c v)``, one division instead of two (the division's
     throughput bounds this loop); a product ``c v`` that underflows is a ratio above
@@ -419,9 +423,11 @@ def relaxed_columns(v, c, w):
     free of reductions.
     """
     out = np.empty(len(v))
+    bout = np.empty(len(v))
     for j in range(len(v)):
         if w == 1.0:  # plain: the exact scaling
             out[j] = 1.0 / c[j] if c[j] > 0 else v[j]
+            bout[j] = b[j] * out[j]
             continue
         if c[j] > 0:
             cv = c[j] * v[j]
@@ -431,11 +437,12 @@ def relaxed_columns(v, c, w):
         r = min(max(r, 1e-100), 1e100)
         r = r * np.sqrt(r) if w == 1.5 else r**w
         out[j] = r * v[j]
+        bout[j] = b[j] * out[j]
     lo, hi = np.inf, 0.0
     for j in range(len(v)):
         lo = min(lo, out[j])
         hi = max(hi, out[j])
-    return out, lo, hi
+    return out, bout, lo, hi
 
 
 @njit(cache=True, nogil=True)

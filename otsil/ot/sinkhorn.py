@@ -266,17 +266,21 @@ class SparseKernel:
         self.lu, self.lv = np.zeros(self.shape[0]), np.zeros(self.shape[1])
         self._v_range = (None, 1.0, 1.0)  # the last relaxed column scaling, its min and max
         self._u_max = (None, 1.0)  # the last exact row scaling and its max
+        # the last scalings times the masses, formed by the loops that made the scalings
+        self._bv, self._au = (None, None), (None, None)
 
     def row_scaling(self, v: np.ndarray) -> np.ndarray:
         """The exact row scaling ``1 / K (b v)`` (0 on empty rows; its maximum is kept for
         :meth:`should_absorb`)."""
-        u, hi = _loops.inverse(self.K @ (self.b * v))
-        self._u_max = (u, hi)
+        last, bv = self._bv
+        u, au, hi = _loops.inverse(self.K @ (bv if last is v else self.b * v), self.a)
+        self._u_max, self._au = (u, hi), (u, au)
         return u
 
     def col_sums(self, u: np.ndarray) -> np.ndarray:
         """``c = Kᵀ (a u)``: the plan's column sums are ``b v c``."""
-        return self.Kt @ (self.a * u)
+        last, au = self._au
+        return self.Kt @ (au if last is u else self.a * u)
 
     def column_error(self, v: np.ndarray, c: np.ndarray) -> float:
         """L1 error ``‖b v c − b‖₁`` of the plan's column marginal (one compiled pass)."""
@@ -289,8 +293,8 @@ class SparseKernel:
     def relaxed_column_scaling(self, v: np.ndarray, c: np.ndarray, w: float) -> np.ndarray:
         """:meth:`column_scaling` over-relaxed by ``w`` from ``v`` (one compiled pass, which
         also keeps the new scaling's range for :meth:`should_absorb`)."""
-        out, lo, hi = _loops.relaxed_columns(v, c, float(w))
-        self._v_range = (out, lo, hi)
+        out, bv, lo, hi = _loops.relaxed_columns(v, c, float(w), self.b)
+        self._v_range, self._bv = (out, lo, hi), (out, bv)
         return out
 
     def rescue_columns(self, u: np.ndarray, cs: np.ndarray) -> bool:
