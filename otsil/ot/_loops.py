@@ -136,19 +136,18 @@ def _mid_log_weights(ptr, cols, s_ptr, src, tgt, scale):
 
 
 @njit(cache=True, nogil=True)
-def _expand_kept(mid, s_ptr, t_ptr, fine, scale, log_cut):
+def _expand_kept(mid, s_ptr, t_ptr, src, tgt, scale, log_cut):
     """The kept pairs of :func:`_mid_log_weights` (log-weight within ``log_cut`` of their
-    row's or column's largest) replaced by the children of their columns (``t_ptr``),
-    with each fine pair's cost and kernel, and the c-transform sums.
+    row's or column's largest) replaced by the children of their columns (``t_ptr``):
+    ``(ptr, cols, cost, log-kernel)`` of the fine pairs, as :func:`_inherit` returns them.
 
-    ``mid = (ptr, cols, mptr, lw, rmax, cmax)``; ``fine = (src, tgt, masses, weights)``
-    with ``src = (x0, x1, f)``, ``tgt = (y0, y1, g)``, ``masses = (a, b)`` and the positive
-    ``weights = (aw, bw)``. Returns ``(ptr, cols, cost, w, rsum, csum, rmax, cmax)``:
-    ``w`` the weights ``aw_i K_ij bw_j``, ``rsum = Σ_j K_ij b_j``, ``csum = Σ_i K_ij a_i``
-    and the weights' row and column maxima.
+    ``mid = (ptr, cols, mptr, lw, rmax, cmax)``, ``src = (x0, x1, f)``, ``tgt = (y0, y1, g)``.
+    The kernel's exponential is left to numpy (a vectorised pass, much faster than a
+    scalar call per pair here).
     """
     ptr, cols, mptr, lw, lrmax, lcmax = mid
-    (x0, x1, f), (y0, y1, g), (a, b), (aw, bw) = fine
+    x0, x1, f = src
+    y0, y1, g = tgt
     n = len(mptr) - 1
     out_ptr = np.empty(n + 1, dtype=np.int64)
     out_ptr[0] = 0
@@ -164,33 +163,20 @@ def _expand_kept(mid, s_ptr, t_ptr, fine, scale, log_cut):
     total = out_ptr[n]
     out_cols = np.empty(total, dtype=np.int64)
     cost = np.empty(total)
-    w = np.empty(total)
-    rsum = np.zeros(n)
-    csum = np.zeros(len(g))
-    rmax = np.zeros(n)
-    cmax = np.zeros(len(g))
+    s = np.empty(total)
     for big in range(len(s_ptr) - 1):
         for i in range(s_ptr[big], s_ptr[big + 1]):
             o = out_ptr[i]
             t = mptr[i]
-            r, m = 0.0, 0.0
             for k in range(ptr[big], ptr[big + 1]):
                 jc = cols[k]
                 if lw[t] >= log_cut + lrmax[i] or lw[t] >= log_cut + lcmax[jc]:
                     for j in range(t_ptr[jc], t_ptr[jc + 1]):
-                        c, s = _pair((x0[i], x1[i], f[i]), (y0[j], y1[j], g[j]), scale)
-                        kv = np.exp(s)
-                        r += kv * b[j]
-                        csum[j] += kv * a[i]
-                        wv = bw[j] * kv * aw[i]
-                        out_cols[o], cost[o], w[o] = j, c, wv
-                        m = max(m, wv)
-                        if wv > cmax[j]:
-                            cmax[j] = wv
+                        out_cols[o] = j
+                        cost[o], s[o] = _pair((x0[i], x1[i], f[i]), (y0[j], y1[j], g[j]), scale)
                         o += 1
                 t += 1
-            rsum[i], rmax[i] = r, m
-    return out_ptr, out_cols, cost, w, rsum, csum, rmax, cmax
+    return out_ptr, out_cols, cost, s
 
 
 @njit(cache=True, nogil=True)
@@ -296,12 +282,14 @@ def refine_pairs(ptr, cols, s_ptr, t_ptr, src, tgt, *, f, coarse, gc, g, eps, p,
     lsrc, ltgt = (x0, x1, f, np.log(aw)), (yc0, yc1, gc, np.log(bcw))
     mptr, lw, lrmax, lcmax = _mid_log_weights(ptr, cols, s_ptr, lsrc, ltgt, scale)
     mid = (ptr, cols, mptr, lw, lrmax, lcmax)
-    fine = ((x0, x1, f), (y0, y1, g), (a, b), (aw, bw))
-    fptr, fcols, cost, w, rsum, csum, rmax, cmax = _expand_kept(
-        mid, s_ptr, t_ptr, fine, scale, np.log(cut_mid)
-    )
+    fine = _expand_kept(mid, s_ptr, t_ptr, (x0, x1, f), (y0, y1, g), scale, np.log(cut_mid))
+    fptr, fcols, cost, kern = fine
     del mid, lw
-    out_ptr, out_cols, out_rows, out_cost, _ = _compact((fptr, fcols), cost, w, (rmax, cmax), cut)
+    np.exp(kern, out=kern)
+    rsum, csum, rmax, cmax = _sums_and_weights((fptr, fcols), kern, (a, b), (aw, bw), len(g))
+    out_ptr, out_cols, out_rows, out_cost, _ = _compact(
+        (fptr, fcols), cost, kern, (rmax, cmax), cut
+    )
     return out_ptr, out_cols, out_rows, out_cost, rsum, csum
 
 
