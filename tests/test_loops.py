@@ -102,6 +102,45 @@ def test_each_refinement_step_matches_the_numpy_one(seed, n, m):
     np.testing.assert_allclose(fast[1], slow[1], rtol=1e-12, atol=1e-12)
 
 
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10**6), n=st.integers(1, 200))
+def test_unbin_moments_match_the_numpy_formulation(seed, n):
+    """Each point's share of its cell's moments (``otsil.ot._loops.unbin_moments``) against
+    the same per-point formulas in numpy passes, zero masses included."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0, 20, (n, 2))
+    a = rng.uniform(0, 1, n)
+    a[rng.random(n) < 0.2] = 0.0
+    a = a / a.sum() if a.sum() > 0 else np.full(n, 1.0 / n)
+    pyr = ms._pyramid(x, a, [4.0], np.zeros(2))
+    pts, cells = pyr.levels
+    k = len(cells.a)
+    py = rng.normal(0, 5, (k, 2))
+    mass = cells.a * rng.uniform(0.5, 1.5, k)
+    mass[rng.random(k) < 0.2] = 0.0  # empty rows of the plan
+    ptr = ms._point_ranges(pyr, 1)
+    grad, bary, spread = _loops.unbin_moments(
+        ptr, (*ms._columns(pts.x), pts.a), (*ms._columns(cells.x), cells.a),
+        (*ms._columns(py), mass), pyr.perm,
+    )  # fmt: skip
+    cell = np.repeat(np.arange(k), np.diff(ptr))
+    inv_a = np.divide(1.0, cells.a, out=np.zeros(k), where=cells.a > 0)
+    share = pts.a * inv_a[cell]
+    offset = pts.x - cells.x[cell]
+    m = mass[cell] * share
+    p_pt = py[cell] * share[:, None] + m[:, None] * offset
+    want_grad = 2.0 * (pts.a[:, None] * pts.x - p_pt)
+    safe = np.where(m > 0, m, 1.0)
+    want_bary = np.where(m[:, None] > 0, p_pt / safe[:, None], pts.x)
+    order = np.empty_like(pyr.perm)
+    order[pyr.perm] = np.arange(n)  # the caller's point q is internal point order[q]
+    np.testing.assert_allclose(grad, want_grad[order], rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(bary, want_bary[order], rtol=1e-14, atol=1e-15)
+    want_spread = np.bincount(cell, weights=pts.a * (offset**2).sum(1), minlength=k)
+    np.testing.assert_allclose(spread, want_spread, rtol=1e-14, atol=1e-18)
+    np.testing.assert_array_equal(pts.x[order], x)  # the caller's order is x's
+
+
 def test_prune_keeps_row_or_column_best_within_the_cut():
     """An independent check of the truncation rule on a dense pattern."""
     rng = np.random.default_rng(3)

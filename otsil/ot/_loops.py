@@ -52,6 +52,7 @@ __all__ = [
     "inverse",
     "relaxed_columns",
     "support_c_transform",
+    "unbin_moments",
 ]
 
 
@@ -434,6 +435,44 @@ def relaxed_columns(v, c, w, b):
 
 
 @njit(cache=True, nogil=True)
+def unbin_moments(s_ptr, pts, cells, moments, perm):
+    """A binned source's plan moments per point, in the caller's order (p = 2).
+
+    Cell ``c`` holds the points ``s_ptr[c]:s_ptr[c + 1]`` (``pts = (x0, x1, a)``, internal
+    order); ``cells = (cx0, cx1, ca)`` are the cells' centroids and masses, ``moments =
+    (py0, py1, mass)`` their ``Σ_j P_cj y_j`` and plan mass. Each point takes its share
+    ``a_i / ca_c`` of its cell's moments, moved with its offset ``x_i − x_c`` from the
+    cell's centroid (``mass_i (x_i − x_c)`` added to ``py``). Returns the gradient
+    ``2 (a_i x_i − py_i)``, the barycentre ``py_i / mass_i`` (``x_i`` for an empty row),
+    both written at ``perm[i]``, and each cell's ``Σ a_i |x_i − x_c|²``.
+    """
+    x0, x1, a = pts
+    cx0, cx1, ca = cells
+    py0, py1, cm = moments
+    grad = np.empty((len(a), 2))
+    bary = np.empty((len(a), 2))
+    spread = np.zeros(len(ca))
+    for c in range(len(ca)):
+        inv_a = 1.0 / ca[c] if ca[c] > 0 else 0.0
+        for i in range(s_ptr[c], s_ptr[c + 1]):
+            share = a[i] * inv_a
+            o0 = x0[i] - cx0[c]
+            o1 = x1[i] - cx1[c]
+            spread[c] += a[i] * (o0 * o0 + o1 * o1)
+            m = cm[c] * share
+            p0 = py0[c] * share + m * o0
+            p1 = py1[c] * share + m * o1
+            q = perm[i]
+            grad[q, 0] = 2.0 * (a[i] * x0[i] - p0)
+            grad[q, 1] = 2.0 * (a[i] * x1[i] - p1)
+            if m > 0:
+                bary[q, 0], bary[q, 1] = p0 / m, p1 / m
+            else:
+                bary[q, 0], bary[q, 1] = x0[i], x1[i]
+    return grad, bary, spread
+
+
+@njit(cache=True, nogil=True)
 def support_c_transform(pattern, s_range, t_range, src, tgt, p):
     """``φ_i = min_j |x_i − y_j|^p − ψ_j`` over the points ``j`` of the cells paired with
     point ``i``'s cell.
@@ -481,6 +520,7 @@ KERNELS = (
     inverse,
     column_error,
     relaxed_columns,
+    unbin_moments,
 )
 #: Kernels of options that are off by default (``error_bound=True``).
 OPTIONAL_KERNELS = (support_c_transform,)

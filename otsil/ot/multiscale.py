@@ -848,10 +848,8 @@ def _finish(st: _LevelState, src: _Pyramid, target: _Target, problem, return_pla
         _, spread = target.cells_of(st.t_level)
         got = np.bincount(st.sup.indices, weights=st.data, minlength=len(ys))  # column sums
         cost += _dot(got * _inverse(tgt.levels[st.t_level].a), spread)
-    cells = None
-    if st.s_level:
-        cells, py, mass, extra = _unbin_source(st, src, py, mass)
-        cost += extra
+    if st.s_level:  # p = 2 (the schedule bins the source for p = 2 only)
+        return _finish_binned(st, src, target, (py, mass, cost, len(y)), return_plan)
     if p == 2:
         grad = gradient_p2(xs, a_int, py)
     else:
@@ -859,28 +857,47 @@ def _finish(st: _LevelState, src: _Pyramid, target: _Target, problem, return_pla
         wy = np.column_stack([unit @ col for col in _columns(ys)])
         grad = gradient_p1(xs, unit @ np.ones(len(ys)), wy)
     bary = barycenter(xs, mass, py)
-    inv = np.empty_like(src.perm)
-    inv[src.perm] = np.arange(len(inv))
-    full = _full_plan(st, target, (inv, cells, len(y))) if return_plan else None
+    inv = _inverse_permutation(src.perm)
+    full = _full_plan(st, target, (inv, None, len(y))) if return_plan else None
     return dict(cost=cost, gradient=_rows(grad, inv), barycenter=_rows(bary, inv), plan=full)
 
 
-def _unbin_source(st: _LevelState, src: _Pyramid, py, mass):
-    """A binned source's moments per point: each point moves with its cell.
+def _inverse_permutation(perm: np.ndarray) -> np.ndarray:
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(len(inv))
+    return inv
 
-    Returns ``((cell, share), py, mass, extra cost)``: each point's cell and
-    share of its cell's mass, its ``Σ_j P_ij y_j`` (the cell's, shared, offset by the
-    point's position in the cell), its mass and the cells' variance term.
+
+def _finish_binned(st: _LevelState, src: _Pyramid, target: _Target, moments, return_plan):
+    """:func:`_finish` for a binned source (p = 2): each point moves with its cell.
+
+    ``moments = (py, mass, cost, M)``: the cells' ``Σ_j P_cj y_j`` and plan masses, the
+    binned plan's cost (target variance included) and the caller's target size. The
+    point's share of its cell, its moments and the cells' variance term come from one
+    compiled pass (:func:`otsil.ot._loops.unbin_moments`); the plan (on request) is split
+    among each cell's points by :func:`_source_split`.
     """
-    s_cell, spread = _cells(src, st.s_level)
-    cells = src.levels[st.s_level]
-    share = src.levels[0].a * _inverse(cells.a)[s_cell]
-    extra = _dot(mass * _inverse(cells.a), spread)
-    # each point moves with its cell: the cell's barycentre offset from the cell's centroid
-    offset = src.levels[0].x - _rows(cells.x, s_cell)
-    py, mass = _rows(py, s_cell) * share[:, None], mass[s_cell] * share
-    py += mass[:, None] * offset
-    return (s_cell, share), py, mass, extra
+    py, mass, cost, m = moments
+    cells, pts = src.levels[st.s_level], src.levels[0]
+    grad, bary, spread = _loops.unbin_moments(
+        _point_ranges(src, st.s_level),
+        (*_columns(pts.x), pts.a),
+        (*_columns(cells.x), cells.a),
+        (*_columns(py), mass),
+        src.perm,
+    )
+    cost += _dot(mass * _inverse(cells.a), spread)
+    full = None
+    if return_plan:
+        split = _source_split(st, src)
+        full = _full_plan(st, target, (_inverse_permutation(src.perm), split, m))
+    return dict(cost=cost, gradient=grad, barycenter=bary, plan=full)
+
+
+def _source_split(st: _LevelState, src: _Pyramid):
+    """Each point's cell of the binned source and its share of the cell's mass."""
+    s_cell = segment_ids(_point_ranges(src, st.s_level))
+    return s_cell, src.levels[0].a * _inverse(src.levels[st.s_level].a)[s_cell]
 
 
 def _full_plan(st: _LevelState, target: _Target, order) -> sp.csr_matrix:
