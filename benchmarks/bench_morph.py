@@ -6,7 +6,10 @@ iterations) end to end. The ratio column compares an iteration with one
 1024² rasterization of Armadillo measured in the same run; the floor under
 the evaluation stage is one `rasterize_mask` (the morph's IoU), also timed.
 
-    OTSIL_DATA_DIR=../shared/meshes python benchmarks/bench_morph.py [--iters 10]
+    OTSIL_DATA_DIR=../shared/meshes python benchmarks/bench_morph.py [--iters 10] [--rounds 2]
+
+``--rounds 2`` runs every strategy twice, the second round in the reverse order,
+and takes the medians over both (the load of a shared machine drifts over a run).
 
 ``--ab '{"inner_stall": 0.2}' --strategies centroids`` runs the loop with and
 without those transport options in one process, interleaved, and prints
@@ -209,20 +212,27 @@ def main():
     for _ in range(3):
         rasterize_mask(mesh, cam, topology=topology)
     mask_s = (time.perf_counter() - t) / 3
-    rows, load0 = [], os.getloadavg()[0]
+    load0 = os.getloadavg()[0]
+    runs: dict[str, list] = {s: [] for s in TARGETS}
+    for rnd in range(args.rounds):  # alternate the order: the machine's load drifts
+        for strategy in list(TARGETS) if rnd % 2 == 0 else list(TARGETS)[::-1]:
+            ticks: list[float] = []
+
+            def tick(rec, mesh, ticks=ticks):
+                ticks.append(time.process_time())
+
+            r = otsil.morph("armadillo", "suzanne", strategy=strategy, iterations=args.iters,
+                            save=None, callback=tick)  # fmt: skip
+            runs[strategy].append((r, np.diff(ticks)[1:]))  # iterations 2..N, as the stages
+            print(strategy, rnd, round(float(np.median(runs[strategy][-1][1])), 3), flush=True)
+    rows = []
     for strategy, target in TARGETS.items():
-        ticks: list[float] = []
-
-        def tick(rec, mesh, ticks=ticks):
-            ticks.append(time.process_time())
-
-        r = otsil.morph("armadillo", "suzanne", strategy=strategy, iterations=args.iters, save=None,
-                        callback=tick)  # fmt: skip
-        per = {k: float(np.median([h.seconds.get(k, 0.0) for h in r.history[2:]])) for k in STAGES}
-        total = sum(per.values())
-        cpu = float(np.median(np.diff(ticks)[1:]))  # iterations 2..N, as the stages
-        rows.append((strategy, per, total, target, r.history[-1].iou, cpu))
-        print(strategy, {k: round(v, 3) for k, v in per.items()}, round(total, 3), round(cpu, 3))
+        hist = [h for r, _ in runs[strategy] for h in r.history[2:]]
+        per = {k: float(np.median([h.seconds.get(k, 0.0) for h in hist])) for k in STAGES}
+        cpu = float(np.median(np.concatenate([d for _, d in runs[strategy]])))
+        score = runs[strategy][0][0].history[-1].iou
+        rows.append((strategy, per, sum(per.values()), target, score, cpu))
+        print(strategy, {k: round(v, 3) for k, v in per.items()}, round(cpu, 3))
     base_cpu = {row[0]: row[5] for row in rows}["diffrast"]
     t = time.perf_counter()
     demo = otsil.morph("puppet", "blob", iterations=100, resolution=512, save=None)
@@ -231,7 +241,8 @@ def main():
         "## Morph loop, seconds per iteration (issue 6)",
         "",
         f"Armadillo (99,976 faces) → Suzanne, 1024², default integrator, median over "
-        f"iterations 2–{args.iters}; *CPU s/it*: the median CPU seconds (`time.process_time`) "
+        f"iterations 2–{args.iters} of {args.rounds} run(s) per strategy (rounds in alternating "
+        f"order); *CPU s/it*: the median CPU seconds (`time.process_time`) "
         f"between iterations 2–{args.iters}, and its ratio to diffrast's in this run (issue 21's "
         f"acceptance: vertices and centroids ≤ 1.0, pixels ≤ 1.2). "
         f"One 1024² rasterization of Armadillo in this run: "

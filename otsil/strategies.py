@@ -392,7 +392,9 @@ class Centroids(Strategy):
         if self.lift == "transpose":
             weight = np.full((n_f, 3), 1.0 / 3.0)
         else:
-            weight = 1.0 / np.bincount(corners.ravel(), minlength=n_v)[corners]
+            valence = np.bincount(corners.ravel(), minlength=n_v).astype(float)
+            # 1 / valence per vertex, then per corner (a vertex on no face gets nothing)
+            weight = np.divide(1.0, valence, out=np.zeros(n_v), where=valence > 0)[corners]
         lift = _point_lift(camera.jacobian(centroids), self.lift, corners, weight, n_v)
         return Samples(uv, masses, self.p, lift, self.lift)
 

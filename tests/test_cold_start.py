@@ -155,14 +155,16 @@ import otsil.ot
 from otsil.ot import _loops
 
 otsil.ot.warm_up()
-loaded = {k.__name__ for k in _loops.KERNELS if k.signatures}
+ALL = _loops.KERNELS + _loops.OPTIONAL_KERNELS
+loaded = {k.__name__ for k in ALL if k.signatures}
 r = np.arange(128) + 0.5
 X, Y = np.meshgrid(r, r)
 def disc(cx, cy):
     inside = (X - cx) ** 2 + (Y - cy) ** 2 < 30.0**2
     return np.column_stack([X[inside], Y[inside]])
 res = otsil.ot.transport(disc(56.0, 60.0), None, disc(72.0, 66.0), None, p=2)
-after = {k.__name__ for k in _loops.KERNELS if k.signatures}
+otsil.ot.transport(disc(56.0, 60.0), None, disc(72.0, 66.0), None, p=2, source_cell=2.0)
+after = {k.__name__ for k in ALL if k.signatures}
 print(json.dumps({"solver": res.solver, "new": sorted(after - loaded), "loaded": len(loaded)}))
 """
 

@@ -137,18 +137,17 @@ def _mid_log_weights(ptr, cols, s_ptr, src, tgt, scale):
 
 
 @njit(cache=True, nogil=True)
-def _expand_kept(mid, s_ptr, t_ptr, src, tgt, scale, log_cut):
+def _expand_kept(mid, s_ptr, t_ptr, sides, scale, log_cut):
     """The kept pairs of :func:`_mid_log_weights` (log-weight within ``log_cut`` of their
     row's or column's largest) replaced by the children of their columns (``t_ptr``):
     ``(ptr, cols, cost, log-kernel)`` of the fine pairs, as :func:`_inherit` returns them.
 
-    ``mid = (ptr, cols, mptr, lw, rmax, cmax)``, ``src = (x0, x1, f)``, ``tgt = (y0, y1, g)``.
+    ``mid = (ptr, cols, mptr, lw, rmax, cmax)``, ``sides = ((x0, x1, f), (y0, y1, g))``.
     The kernel's exponential is left to numpy (a vectorised pass, much faster than a
     scalar call per pair here).
     """
     ptr, cols, mptr, lw, lrmax, lcmax = mid
-    x0, x1, f = src
-    y0, y1, g = tgt
+    (x0, x1, f), (y0, y1, g) = sides
     n = len(mptr) - 1
     out_ptr = np.empty(n + 1, dtype=np.int64)
     out_ptr[0] = 0
@@ -283,7 +282,7 @@ def refine_pairs(ptr, cols, s_ptr, t_ptr, src, tgt, *, f, coarse, gc, g, eps, p,
     lsrc, ltgt = (x0, x1, f, np.log(aw)), (yc0, yc1, gc, np.log(bcw))
     mptr, lw, lrmax, lcmax = _mid_log_weights(ptr, cols, s_ptr, lsrc, ltgt, scale)
     mid = (ptr, cols, mptr, lw, lrmax, lcmax)
-    fine = _expand_kept(mid, s_ptr, t_ptr, (x0, x1, f), (y0, y1, g), scale, np.log(cut_mid))
+    fine = _expand_kept(mid, s_ptr, t_ptr, ((x0, x1, f), (y0, y1, g)), scale, np.log(cut_mid))
     fptr, fcols, cost, kern = fine
     del mid, lw
     np.exp(kern, out=kern)
@@ -520,10 +519,10 @@ KERNELS = (
     inverse,
     column_error,
     relaxed_columns,
-    unbin_moments,
 )
-#: Kernels of options that are off by default (``error_bound=True``).
-OPTIONAL_KERNELS = (support_c_transform,)
+#: Kernels of options that are off by default (``error_bound=True``; ``source_cell > 0``,
+#: which the deformation loop's point strategies pass, and :func:`otsil.ot.warm_up` loads).
+OPTIONAL_KERNELS = (support_c_transform, unbin_moments)
 COMPILE_SECONDS = 10.0
 
 announce_compile(KERNELS, COMPILE_SECONDS, sys.stderr)

@@ -147,6 +147,8 @@ def warm_up() -> float:
     r = np.arange(40) + 0.5
     x = np.stack(np.meshgrid(r, r), axis=-1).reshape(-1, 2)
     transport(x, None, x + 3.0, None, p=2, solver="multiscale")
+    # and binned on 2 px cells at the final blur, as the point strategies solve in the loop
+    transport(x, None, x + 3.0, None, p=2, solver="multiscale", source_cell=2.0)
     return time.perf_counter() - t0
 
 
