@@ -374,18 +374,18 @@ def group_by(par, n_groups):
 
 
 @njit(cache=True, nogil=True)
-def inverse(r, a):
-    """``1 / r`` in place, 0 where ``r`` is 0 (an empty row); returns ``r``, ``a r`` (a new
-    array: the next mat-vec's input) and the maximum of ``r`` (taken in a second loop,
-    which keeps the first one free of reductions)."""
-    ar = np.empty(len(r))
+def inverse(r, a, ar):
+    """``1 / r`` in place, 0 where ``r`` is 0 (an empty row), and ``a r`` into ``ar`` (the
+    next mat-vec's input); returns the maximum of ``r`` (taken in a second loop, which
+    keeps the first one free of reductions). Arrays go out through the arguments: a
+    returned array is boxed by a call back into Python, where a signal handler may raise."""
     for i in range(len(r)):
         r[i] = 1.0 / r[i] if r[i] > 0 else 0.0
         ar[i] = a[i] * r[i]
     hi = 0.0
     for i in range(len(r)):
         hi = max(hi, r[i])
-    return r, ar, hi
+    return hi
 
 
 @njit(cache=True, nogil=True)
@@ -399,19 +399,18 @@ def column_error(b, v, c):
 
 
 @njit(cache=True, nogil=True)
-def relaxed_columns(v, c, w, b):
+def relaxed_columns(v, c, w, b, out, bout):
     """The column scaling over-relaxed from ``v``: ``v r^w`` with ``r = (1/c) / v`` clipped
     to [1e-100, 1e100] (``r = 1`` for an empty column, ``c = 0``), ``r^1.5`` as
-    ``r √r``; returns it (a new array), its product with ``b`` (the next mat-vec's
-    input), and its minimum and maximum.
+    ``r √r``, into ``out``, and its product with ``b`` into ``bout`` (the next mat-vec's
+    input); returns its minimum and maximum (arrays go out through the arguments, as
+    for :func:`inverse`).
 
     ``r`` is formed as ``1 / (c v)``, one division instead of two (the division's
     throughput bounds this loop); a product ``c v`` that underflows is a ratio above
     the clip. The extremes are taken in a second loop, which keeps the first one
     free of reductions.
     """
-    out = np.empty(len(v))
-    bout = np.empty(len(v))
     for j in range(len(v)):
         if w == 1.0:  # plain: the exact scaling
             out[j] = 1.0 / c[j] if c[j] > 0 else v[j]
@@ -430,7 +429,7 @@ def relaxed_columns(v, c, w, b):
     for j in range(len(v)):
         lo = min(lo, out[j])
         hi = max(hi, out[j])
-    return out, bout, lo, hi
+    return lo, hi
 
 
 @njit(cache=True, nogil=True)

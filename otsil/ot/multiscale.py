@@ -694,7 +694,7 @@ def solve_checked(
 ) -> TransportResult:
     """:func:`solve_multiscale_with` on a problem that :func:`otsil.ot.result.check_problem`
     has checked already (what :func:`otsil.transport` calls: the check copies and scans
-    both clouds, the target's hundreds of thousands of pixels every iteration)."""
+    both clouds, a large target's pixels at every iteration of a loop)."""
     t0 = time.perf_counter()
     if warm_start is not None and not isinstance(warm_start, MultiscaleState):
         raise TypeError(

@@ -273,7 +273,9 @@ class SparseKernel:
         """The exact row scaling ``1 / K (b v)`` (0 on empty rows; its maximum is kept for
         :meth:`should_absorb`)."""
         last, bv = self._bv
-        u, au, hi = _loops.inverse(self.K @ (bv if last is v else self.b * v), self.a)
+        u = self.K @ (bv if last is v else self.b * v)
+        au = np.empty_like(u)
+        hi = _loops.inverse(u, self.a, au)
         self._u_max, self._au = (u, hi), (u, au)
         return u
 
@@ -293,7 +295,8 @@ class SparseKernel:
     def relaxed_column_scaling(self, v: np.ndarray, c: np.ndarray, w: float) -> np.ndarray:
         """:meth:`column_scaling` over-relaxed by ``w`` from ``v`` (one compiled pass, which
         also keeps the new scaling's range for :meth:`should_absorb`)."""
-        out, bv, lo, hi = _loops.relaxed_columns(v, c, float(w), self.b)
+        out, bv = np.empty_like(v), np.empty_like(v)
+        lo, hi = _loops.relaxed_columns(v, c, float(w), self.b, out, bv)
         self._v_range, self._bv = (out, lo, hi), (out, bv)
         return out
 
