@@ -102,6 +102,45 @@ def test_each_refinement_step_matches_the_numpy_one(seed, n, m):
     np.testing.assert_allclose(fast[1], slow[1], rtol=1e-12, atol=1e-12)
 
 
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10**6), n=st.integers(1, 200))
+def test_unbin_moments_match_the_numpy_formulation(seed, n):
+    """Each point's share of its cell's moments (``otsil.ot._loops.unbin_moments``) against
+    the same per-point formulas in numpy passes, zero masses included."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0, 20, (n, 2))
+    a = rng.uniform(0, 1, n)
+    a[rng.random(n) < 0.2] = 0.0
+    a = a / a.sum() if a.sum() > 0 else np.full(n, 1.0 / n)
+    pyr = ms._pyramid(x, a, [4.0], np.zeros(2))
+    pts, cells = pyr.levels
+    k = len(cells.a)
+    py = rng.normal(0, 5, (k, 2))
+    mass = cells.a * rng.uniform(0.5, 1.5, k)
+    mass[rng.random(k) < 0.2] = 0.0  # empty rows of the plan
+    ptr = ms._point_ranges(pyr, 1)
+    grad, bary, spread = _loops.unbin_moments(
+        ptr, (*ms._columns(pts.x), pts.a), (*ms._columns(cells.x), cells.a),
+        (*ms._columns(py), mass), pyr.perm,
+    )  # fmt: skip
+    cell = np.repeat(np.arange(k), np.diff(ptr))
+    inv_a = np.divide(1.0, cells.a, out=np.zeros(k), where=cells.a > 0)
+    share = pts.a * inv_a[cell]
+    offset = pts.x - cells.x[cell]
+    m = mass[cell] * share
+    p_pt = py[cell] * share[:, None] + m[:, None] * offset
+    want_grad = 2.0 * (pts.a[:, None] * pts.x - p_pt)
+    safe = np.where(m > 0, m, 1.0)
+    want_bary = np.where(m[:, None] > 0, p_pt / safe[:, None], pts.x)
+    order = np.empty_like(pyr.perm)
+    order[pyr.perm] = np.arange(n)  # the caller's point q is internal point order[q]
+    np.testing.assert_allclose(grad, want_grad[order], rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(bary, want_bary[order], rtol=1e-14, atol=1e-15)
+    want_spread = np.bincount(cell, weights=pts.a * (offset**2).sum(1), minlength=k)
+    np.testing.assert_allclose(spread, want_spread, rtol=1e-14, atol=1e-18)
+    np.testing.assert_array_equal(pts.x[order], x)  # the caller's order is x's
+
+
 def test_prune_keeps_row_or_column_best_within_the_cut():
     """An independent check of the truncation rule on a dense pattern."""
     rng = np.random.default_rng(3)
@@ -146,6 +185,23 @@ def test_bin_sums_masses_and_centroids_per_cell(spread):
         np.testing.assert_allclose(c[i], (w[:, None] * x[members]).sum(0) / w.sum(), rtol=1e-12)
 
 
+@pytest.mark.parametrize("w", [1.0, 1.5, 1.9])
+def test_relaxed_columns_clip_where_the_product_under_or_overflows(w):
+    """``1 / (c v)`` against the reference's ``(1 / c) / v`` where ``c v`` leaves the
+    doubles: the ratio is clipped to [1e-100, 1e100] in both."""
+    from otsil.ot.sinkhorn import _relaxed
+
+    v = np.array([1e-50, 1e50, 1e-50, 1e50, 2.0, 3.0])
+    c = np.array([1e-300, 1e300, 1e-250, 1e250, 0.0, 0.5])
+    with np.errstate(over="ignore", under="ignore"):  # the reference's ratios leave the doubles
+        expected = _relaxed(v, np.divide(1.0, c, out=v.copy(), where=c > 0), w)
+    got, bgot = np.empty_like(v), np.empty_like(v)
+    lo, hi = _loops.relaxed_columns(v, c, w, np.full(len(v), 0.25), got, bgot)
+    np.testing.assert_allclose(got, expected, rtol=1e-13)
+    np.testing.assert_array_equal(bgot, 0.25 * got)
+    assert (lo, hi) == (got.min(), got.max())
+
+
 @settings(deadline=None, max_examples=20)
 @given(seed=st.integers(0, 2**16), w=st.sampled_from([1.0, 1.5, 1.6, 1.9]))
 def test_sweep_vector_loops_match_numpy(seed, w):
@@ -158,9 +214,15 @@ def test_sweep_vector_loops_match_numpy(seed, w):
     c[rng.random(n) < 0.1] = 0.0  # empty columns keep their scaling
     b = rng.uniform(0, 1, n)
     expected = _relaxed(v, np.divide(1.0, c, out=v.copy(), where=c > 0), w)
-    got, lo, hi = _loops.relaxed_columns(v, c, w)
+    got, bgot = np.empty_like(v), np.empty_like(v)
+    lo, hi = _loops.relaxed_columns(v, c, w, b, got, bgot)
     np.testing.assert_allclose(got, expected, rtol=1e-13)
+    np.testing.assert_array_equal(bgot, b * got)
     assert (lo, hi) == (got.min(), got.max())
     err = np.abs(b * v * c - b).sum()
     assert _loops.column_error(b, v, c) == pytest.approx(err, rel=1e-12)
-    np.testing.assert_array_equal(_loops.inverse(c.copy()), _inverse(c))
+    inv, binv = c.copy(), np.empty_like(c)
+    hi = _loops.inverse(inv, b, binv)
+    np.testing.assert_array_equal(inv, _inverse(c))
+    np.testing.assert_array_equal(binv, b * _inverse(c))
+    assert hi == _inverse(c).max()

@@ -195,6 +195,23 @@ def test_adjoint_consistency(name, lift):
     np.testing.assert_allclose(s.lift.T @ w, lt_w, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("name", ["vertices", "centroids"])
+@pytest.mark.parametrize("lift", ["pinv", "transpose"])
+def test_point_lift_matches_its_matrix_by_hand(name, lift):
+    """The compiled lift applied to every unit vector gives the matrix assembled by hand
+    (each row of 𝔏 is the adjoint by hand of a unit vertex vector)."""
+    rng = np.random.default_rng(11)
+    mesh = random_mesh(rng, subdivisions=1)
+    camera = random_camera(rng)
+    s = make_strategy(name, lift=lift).sample(mesh, camera)
+    n_rows = 3 * mesh.n_vertices
+    by_hand = np.stack([_adjoint_by_hand(name, lift, mesh, camera, e) for e in np.eye(n_rows)])
+    got = np.column_stack([s.lift @ e for e in np.eye(2 * s.n)])
+    scale = np.abs(by_hand).max()
+    np.testing.assert_allclose(got, by_hand, rtol=0, atol=1e-12 * scale)
+    assert np.count_nonzero(np.abs(by_hand) > 1e-9 * scale) > n_rows  # not a trivial matrix
+
+
 def two_layer_mesh():
     """Two parallel squares, each of two triangles, one behind the other."""
     quad = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0]], float)
@@ -262,6 +279,38 @@ def test_pixel_vertex_velocity_is_mean_of_adjacent_face_velocities():
             expected[v] = np.mean([face_vel[fi] for fi in adj], axis=0)
     got = (s.lift @ u.ravel()).reshape(-1, 3)
     np.testing.assert_allclose(got, expected, rtol=1e-8, atol=1e-12)
+
+
+@pytest.mark.parametrize("average", ["all", "sum"])
+@pytest.mark.parametrize("lift", ["pinv", "transpose"])
+def test_pixel_lift_adjoint_is_its_transpose_by_hand(average, lift):
+    """The pixel lift's adjoint against the adjoint assembled from its columns (every unit
+    sample vector through the forward operator), and each column against Eq. 10 by hand:
+    face ``f``'s corners receive ``J(p)ᵀ (J Jᵀ)⁻¹ u`` (or ``J(p)ᵀ u``) at its point ``p``
+    under the pixel, weighted by the face's pooling and divided by the corner's count."""
+    rng = np.random.default_rng(3)
+    mesh = random_mesh(rng, subdivisions=1)
+    camera = random_camera(rng, resolution=40)
+    strategy = Pixels(resolution=None, average=average, lift=lift)
+    s = strategy.sample(mesh, camera)
+    frags = s.fragments
+    full = np.column_stack([s.lift @ e for e in np.eye(2 * s.n)])
+    w = rng.normal(size=3 * mesh.n_vertices)
+    np.testing.assert_allclose(s.lift.T @ w, full.T @ w, rtol=1e-9, atol=1e-12)
+    count = np.bincount(frags.face, minlength=mesh.n_faces)
+    faces = mesh.faces if average == "sum" else mesh.faces[count > 0]
+    n_cov = np.bincount(faces.ravel(), minlength=mesh.n_vertices)
+    i = int(np.argmax(np.bincount(frags.sample)))  # a sample with several fragments
+    for comp in range(2):
+        expected = np.zeros((mesh.n_vertices, 3))
+        for k in np.flatnonzero(frags.sample == i):
+            jac = frags.blocks[k]
+            back = np.linalg.pinv(jac) if lift == "pinv" else jac.T
+            weight = 1.0 if average == "sum" else 1.0 / count[frags.face[k]]
+            for v in mesh.faces[frags.face[k]]:
+                expected[v] += weight / n_cov[v] * back[:, comp]
+        np.testing.assert_allclose(full[:, 2 * i + comp], expected.ravel(), atol=1e-12)
+    assert np.count_nonzero(full[:, 2 * i]) >= 9  # the sample reaches several faces
 
 
 def test_registry_and_bad_names():

@@ -52,6 +52,7 @@ __all__ = [
     "inverse",
     "relaxed_columns",
     "support_c_transform",
+    "unbin_moments",
 ]
 
 
@@ -65,16 +66,6 @@ def _row_counts(ptr, s_ptr):
         span = ptr[big + 1] - ptr[big]
         for i in range(s_ptr[big], s_ptr[big + 1]):
             out[i + 1] = out[i] + span
-    return out
-
-
-@njit(cache=True, nogil=True)
-def _row_of_entries(ptr):
-    """The row of each entry of a CSR pattern."""
-    out = np.empty(ptr[-1], dtype=np.int64)
-    for i in range(len(ptr) - 1):
-        for k in range(ptr[i], ptr[i + 1]):
-            out[k] = i
     return out
 
 
@@ -117,33 +108,73 @@ def _inherit(ptr, cols, s_ptr, src, tgt, scale):
 
 
 @njit(cache=True, nogil=True)
-def _expand(pattern, keep, t_ptr, src, tgt, scale):
-    """The kept coarse columns of each row replaced by their children (``t_ptr``);
-    ``pattern = (ptr, cols)``, the others as in :func:`_inherit`."""
-    ptr, cols = pattern
-    x0, x1, f = src
-    y0, y1, g = tgt
-    n = len(ptr) - 1
+def _mid_log_weights(ptr, cols, s_ptr, src, tgt, scale):
+    """Each child row against its parent's columns: the pairs' log-weights
+    ``log aw_i + s_ij + log bw_j`` (``s`` the clipped log-kernel of :func:`_pair`), and
+    their row and column maxima; ``src = (x0, x1, f, log aw)``, ``tgt = (y0, y1, g, log bw)``,
+    the pairs laid out as :func:`_inherit` lays them out (pointer returned)."""
+    x0, x1, f, la = src
+    y0, y1, g, lb = tgt
+    out_ptr = _row_counts(ptr, s_ptr)
+    lw = np.empty(out_ptr[-1])
+    rmax = np.full(s_ptr[-1], -np.inf)
+    cmax = np.full(len(g), -np.inf)
+    for big in range(len(s_ptr) - 1):
+        for i in range(s_ptr[big], s_ptr[big + 1]):
+            t = out_ptr[i]
+            m = -np.inf
+            for k in range(ptr[big], ptr[big + 1]):
+                j = cols[k]
+                _, s = _pair((x0[i], x1[i], f[i]), (y0[j], y1[j], g[j]), scale)
+                w = la[i] + s + lb[j]
+                lw[t] = w
+                m = max(m, w)
+                if w > cmax[j]:
+                    cmax[j] = w
+                t += 1
+            rmax[i] = m
+    return out_ptr, lw, rmax, cmax
+
+
+@njit(cache=True, nogil=True)
+def _expand_kept(mid, s_ptr, t_ptr, sides, scale, log_cut):
+    """The kept pairs of :func:`_mid_log_weights` (log-weight within ``log_cut`` of their
+    row's or column's largest) replaced by the children of their columns (``t_ptr``):
+    ``(ptr, cols, cost, log-kernel)`` of the fine pairs, as :func:`_inherit` returns them.
+
+    ``mid = (ptr, cols, mptr, lw, rmax, cmax)``, ``sides = ((x0, x1, f), (y0, y1, g))``.
+    The kernel's exponential is left to numpy (a vectorised pass, much faster than a
+    scalar call per pair here).
+    """
+    ptr, cols, mptr, lw, lrmax, lcmax = mid
+    (x0, x1, f), (y0, y1, g) = sides
+    n = len(mptr) - 1
     out_ptr = np.empty(n + 1, dtype=np.int64)
     out_ptr[0] = 0
-    for i in range(n):
-        cnt = 0
-        for k in range(ptr[i], ptr[i + 1]):
-            if keep[k]:
-                cnt += t_ptr[cols[k] + 1] - t_ptr[cols[k]]
-        out_ptr[i + 1] = out_ptr[i] + cnt
+    for big in range(len(s_ptr) - 1):  # count the children of the kept pairs
+        for i in range(s_ptr[big], s_ptr[big + 1]):
+            cnt = 0
+            t = mptr[i]
+            for k in range(ptr[big], ptr[big + 1]):
+                if lw[t] >= log_cut + lrmax[i] or lw[t] >= log_cut + lcmax[cols[k]]:
+                    cnt += t_ptr[cols[k] + 1] - t_ptr[cols[k]]
+                t += 1
+            out_ptr[i + 1] = out_ptr[i] + cnt
     total = out_ptr[n]
     out_cols = np.empty(total, dtype=np.int64)
     cost = np.empty(total)
     s = np.empty(total)
-    for i in range(n):
-        t = out_ptr[i]
-        for k in range(ptr[i], ptr[i + 1]):
-            if not keep[k]:
-                continue
-            for j in range(t_ptr[cols[k]], t_ptr[cols[k] + 1]):
-                out_cols[t] = j
-                cost[t], s[t] = _pair((x0[i], x1[i], f[i]), (y0[j], y1[j], g[j]), scale)
+    for big in range(len(s_ptr) - 1):
+        for i in range(s_ptr[big], s_ptr[big + 1]):
+            o = out_ptr[i]
+            t = mptr[i]
+            for k in range(ptr[big], ptr[big + 1]):
+                jc = cols[k]
+                if lw[t] >= log_cut + lrmax[i] or lw[t] >= log_cut + lcmax[jc]:
+                    for j in range(t_ptr[jc], t_ptr[jc + 1]):
+                        out_cols[o] = j
+                        cost[o], s[o] = _pair((x0[i], x1[i], f[i]), (y0[j], y1[j], g[j]), scale)
+                        o += 1
                 t += 1
     return out_ptr, out_cols, cost, s
 
@@ -193,16 +224,6 @@ def _maxima(ptr, cols, w, ncols):
                 cmax[cols[k]] = v
         rmax[i] = m
     return rmax, cmax
-
-
-@njit(cache=True, nogil=True)
-def _kept(ptr, cols, w, rmax, cmax, cut):
-    keep = np.empty(len(w), dtype=np.bool_)
-    for i in range(len(ptr) - 1):
-        r = cut * rmax[i]
-        for k in range(ptr[i], ptr[i + 1]):
-            keep[k] = w[k] >= r or w[k] >= cut * cmax[cols[k]]
-    return keep
 
 
 @njit(cache=True, nogil=True)
@@ -257,19 +278,18 @@ def refine_pairs(ptr, cols, s_ptr, t_ptr, src, tgt, *, f, coarse, gc, g, eps, p,
     yc0, yc1, _, bcw = coarse
     y0, y1, b, bw = tgt
     scale = (1.0 / eps, p)
-    mptr, mcols, _, s = _inherit(ptr, cols, s_ptr, (x0, x1, f), (yc0, yc1, gc), scale)
-    np.exp(s, out=s)
-    w = bcw[mcols]
-    w *= s
-    w *= aw[_row_of_entries(mptr)]
-    keep = _kept(mptr, mcols, w, *_maxima(mptr, mcols, w, len(gc)), cut_mid)
-    fine = _expand((mptr, mcols), keep, t_ptr, (x0, x1, f), (y0, y1, g), scale)
+    # the partners' selection compares log-weights: no kernel value is formed for them
+    lsrc, ltgt = (x0, x1, f, np.log(aw)), (yc0, yc1, gc, np.log(bcw))
+    mptr, lw, lrmax, lcmax = _mid_log_weights(ptr, cols, s_ptr, lsrc, ltgt, scale)
+    mid = (ptr, cols, mptr, lw, lrmax, lcmax)
+    fine = _expand_kept(mid, s_ptr, t_ptr, ((x0, x1, f), (y0, y1, g)), scale, np.log(cut_mid))
     fptr, fcols, cost, kern = fine
-    del mptr, mcols, w, keep
+    del mid, lw
     np.exp(kern, out=kern)
     rsum, csum, rmax, cmax = _sums_and_weights((fptr, fcols), kern, (a, b), (aw, bw), len(g))
-    kept = _compact((fptr, fcols), cost, kern, (rmax, cmax), cut)
-    out_ptr, out_cols, out_rows, out_cost, _ = kept
+    out_ptr, out_cols, out_rows, out_cost, _ = _compact(
+        (fptr, fcols), cost, kern, (rmax, cmax), cut
+    )
     return out_ptr, out_cols, out_rows, out_cost, rsum, csum
 
 
@@ -354,11 +374,18 @@ def group_by(par, n_groups):
 
 
 @njit(cache=True, nogil=True)
-def inverse(r):
-    """``1 / r`` in place, 0 where ``r`` is 0 (an empty row); returns ``r``."""
+def inverse(r, a, ar):
+    """``1 / r`` in place, 0 where ``r`` is 0 (an empty row), and ``a r`` into ``ar`` (the
+    next mat-vec's input); returns the maximum of ``r`` (taken in a second loop, which
+    keeps the first one free of reductions). Arrays go out through the arguments: a
+    returned array is boxed by a call back into Python, where a signal handler may raise."""
     for i in range(len(r)):
         r[i] = 1.0 / r[i] if r[i] > 0 else 0.0
-    return r
+        ar[i] = a[i] * r[i]
+    hi = 0.0
+    for i in range(len(r)):
+        hi = max(hi, r[i])
+    return hi
 
 
 @njit(cache=True, nogil=True)
@@ -372,22 +399,75 @@ def column_error(b, v, c):
 
 
 @njit(cache=True, nogil=True)
-def relaxed_columns(v, c, w):
+def relaxed_columns(v, c, w, b, out, bout):
     """The column scaling over-relaxed from ``v``: ``v r^w`` with ``r = (1/c) / v`` clipped
     to [1e-100, 1e100] (``r = 1`` for an empty column, ``c = 0``), ``r^1.5`` as
-    ``r √r``; returns it (a new array) with its minimum and maximum."""
-    out = np.empty(len(v))
+    ``r √r``, into ``out``, and its product with ``b`` into ``bout`` (the next mat-vec's
+    input); returns its minimum and maximum (arrays go out through the arguments, as
+    for :func:`inverse`).
+
+    ``r`` is formed as ``1 / (c v)``, one division instead of two (the division's
+    throughput bounds this loop); a product ``c v`` that underflows is a ratio above
+    the clip. The extremes are taken in a second loop, which keeps the first one
+    free of reductions.
+    """
+    for j in range(len(v)):
+        if w == 1.0:  # plain: the exact scaling
+            out[j] = 1.0 / c[j] if c[j] > 0 else v[j]
+            bout[j] = b[j] * out[j]
+            continue
+        if c[j] > 0:
+            cv = c[j] * v[j]
+            r = 1.0 / cv if cv > 0 else 1e100
+        else:
+            r = 1.0
+        r = min(max(r, 1e-100), 1e100)
+        r = r * np.sqrt(r) if w == 1.5 else r**w
+        out[j] = r * v[j]
+        bout[j] = b[j] * out[j]
     lo, hi = np.inf, 0.0
     for j in range(len(v)):
-        new = 1.0 / c[j] if c[j] > 0 else v[j]
-        if w != 1.0:
-            r = min(max(new / v[j], 1e-100), 1e100)
-            r = r * np.sqrt(r) if w == 1.5 else r**w
-            new = r * v[j]
-        out[j] = new
-        lo = min(lo, new)
-        hi = max(hi, new)
-    return out, lo, hi
+        lo = min(lo, out[j])
+        hi = max(hi, out[j])
+    return lo, hi
+
+
+@njit(cache=True, nogil=True)
+def unbin_moments(s_ptr, pts, cells, moments, perm):
+    """A binned source's plan moments per point, in the caller's order (p = 2).
+
+    Cell ``c`` holds the points ``s_ptr[c]:s_ptr[c + 1]`` (``pts = (x0, x1, a)``, internal
+    order); ``cells = (cx0, cx1, ca)`` are the cells' centroids and masses, ``moments =
+    (py0, py1, mass)`` their ``Σ_j P_cj y_j`` and plan mass. Each point takes its share
+    ``a_i / ca_c`` of its cell's moments, moved with its offset ``x_i − x_c`` from the
+    cell's centroid (``mass_i (x_i − x_c)`` added to ``py``). Returns the gradient
+    ``2 (a_i x_i − py_i)``, the barycentre ``py_i / mass_i`` (``x_i`` for an empty row),
+    both written at ``perm[i]``, and each cell's ``Σ a_i |x_i − x_c|²``.
+    """
+    x0, x1, a = pts
+    cx0, cx1, ca = cells
+    py0, py1, cm = moments
+    grad = np.empty((len(a), 2))
+    bary = np.empty((len(a), 2))
+    spread = np.zeros(len(ca))
+    for c in range(len(ca)):
+        inv_a = 1.0 / ca[c] if ca[c] > 0 else 0.0
+        for i in range(s_ptr[c], s_ptr[c + 1]):
+            share = a[i] * inv_a
+            o0 = x0[i] - cx0[c]
+            o1 = x1[i] - cx1[c]
+            spread[c] += a[i] * (o0 * o0 + o1 * o1)
+            m = cm[c] * share
+            p0 = py0[c] * share + m * o0
+            p1 = py1[c] * share + m * o1
+            q = perm[i]
+            grad[q, 0] = 2.0 * (a[i] * x0[i] - p0)
+            grad[q, 1] = 2.0 * (a[i] * x1[i] - p1)
+            if m > 0:
+                bary[q, 0], bary[q, 1] = p0 / m, p1 / m
+            else:
+                bary[q, 0], bary[q, 1] = x0[i], x1[i]
+    return grad, bary, spread
 
 
 @njit(cache=True, nogil=True)
@@ -427,12 +507,11 @@ def support_c_transform(pattern, s_range, t_range, src, tgt, p):
 #: cached by a default run and announce a compile at every start.
 KERNELS = (
     _row_counts,
-    _row_of_entries,
     _inherit,
-    _expand,
+    _mid_log_weights,
+    _expand_kept,
     _sums_and_weights,
     _maxima,
-    _kept,
     _compact,
     grid_cells,
     group_by,
@@ -440,8 +519,9 @@ KERNELS = (
     column_error,
     relaxed_columns,
 )
-#: Kernels of options that are off by default (``error_bound=True``).
-OPTIONAL_KERNELS = (support_c_transform,)
+#: Kernels of options that are off by default (``error_bound=True``; ``source_cell > 0``,
+#: which the deformation loop's point strategies pass, and :func:`otsil.ot.warm_up` loads).
+OPTIONAL_KERNELS = (support_c_transform, unbin_moments)
 COMPILE_SECONDS = 10.0
 
 announce_compile(KERNELS, COMPILE_SECONDS, sys.stderr)

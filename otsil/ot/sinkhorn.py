@@ -265,14 +265,24 @@ class SparseKernel:
         self.Kt = self.K.T  # a CSC view sharing ``data``: its mat-vec is as fast, no copy
         self.lu, self.lv = np.zeros(self.shape[0]), np.zeros(self.shape[1])
         self._v_range = (None, 1.0, 1.0)  # the last relaxed column scaling, its min and max
+        self._u_max = (None, 1.0)  # the last exact row scaling and its max
+        # the last scalings times the masses, formed by the loops that made the scalings
+        self._bv, self._au = (None, None), (None, None)
 
     def row_scaling(self, v: np.ndarray) -> np.ndarray:
-        """The exact row scaling ``1 / K (b v)`` (0 on empty rows)."""
-        return _loops.inverse(self.K @ (self.b * v))
+        """The exact row scaling ``1 / K (b v)`` (0 on empty rows; its maximum is kept for
+        :meth:`should_absorb`)."""
+        last, bv = self._bv
+        u = self.K @ (bv if last is v else self.b * v)
+        au = np.empty_like(u)
+        hi = _loops.inverse(u, self.a, au)
+        self._u_max, self._au = (u, hi), (u, au)
+        return u
 
     def col_sums(self, u: np.ndarray) -> np.ndarray:
         """``c = Kᵀ (a u)``: the plan's column sums are ``b v c``."""
-        return self.Kt @ (self.a * u)
+        last, au = self._au
+        return self.Kt @ (au if last is u else self.a * u)
 
     def column_error(self, v: np.ndarray, c: np.ndarray) -> float:
         """L1 error ``‖b v c − b‖₁`` of the plan's column marginal (one compiled pass)."""
@@ -285,8 +295,9 @@ class SparseKernel:
     def relaxed_column_scaling(self, v: np.ndarray, c: np.ndarray, w: float) -> np.ndarray:
         """:meth:`column_scaling` over-relaxed by ``w`` from ``v`` (one compiled pass, which
         also keeps the new scaling's range for :meth:`should_absorb`)."""
-        out, lo, hi = _loops.relaxed_columns(v, c, float(w))
-        self._v_range = (out, lo, hi)
+        out, bv = np.empty_like(v), np.empty_like(v)
+        lo, hi = _loops.relaxed_columns(v, c, float(w), self.b, out, bv)
+        self._v_range, self._bv = (out, lo, hi), (out, bv)
         return out
 
     def rescue_columns(self, u: np.ndarray, cs: np.ndarray) -> bool:
@@ -296,7 +307,10 @@ class SparseKernel:
         last, lo, hi = self._v_range
         if last is not v:  # not the scaling this kernel last relaxed: measure it
             lo, hi = v.min(), v.max()
-        return bool(hi > 1e50 or lo < 1e-50 or u.max() > 1e50)
+        last_u, u_hi = self._u_max
+        if last_u is not u:  # likewise for the row scaling
+            u_hi = u.max()
+        return bool(hi > 1e50 or lo < 1e-50 or u_hi > 1e50)
 
     def absorb(self, u: np.ndarray, v: np.ndarray) -> None:
         self.data *= u[self.rows]
