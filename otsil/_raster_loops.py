@@ -9,7 +9,9 @@ inside a unit square is integrated in closed form along its three edges
 the (sample, face, area) triples, with no sparse matrix built.
 :func:`point_pool` and :func:`point_spread`: the lift of the vertex and
 centroid strategies (Eq. 12, 14) and its adjoint, each sample's vector
-backprojected by its own Jacobian and added to its vertices. Loaded on
+backprojected by its own Jacobian and added to its vertices;
+:func:`project_points`: the points' pixel positions, depths and Jacobians
+in one pass (behind :meth:`otsil.Camera.project_jacobian`). Loaded on
 first use, so that ``import otsil`` and the CLI's ``--help`` do not load numba.
 """
 
@@ -32,6 +34,7 @@ __all__ = [
     "footprint_pairs",
     "point_pool",
     "point_spread",
+    "project_points",
     "square_overlap",
 ]
 
@@ -275,3 +278,39 @@ def point_spread(jac, pinv, corners, weight, y):
         u1 = jac[i, 1, 0] * t0 + jac[i, 1, 1] * t1 + jac[i, 1, 2] * t2
         out[i, 0], out[i, 1] = _image_weights(jac, i, pinv, u0, u1)
     return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def project_points(points, eye, rotation, focal, cx, cy, orthographic, uv, depth, jac):
+    """Pixel positions ``uv`` (N, 2), depths (N,) and Jacobians (N, 2, 3), written in place.
+
+    The operations of :meth:`otsil.Camera.project` and
+    :meth:`otsil.Camera.jacobian` in their order, so the values are theirs
+    bit for bit; one pass instead of a dozen (N, 3) temporaries. A depth of
+    zero gives infinities (the caller checks the depths).
+    """
+    r = rotation
+    for i in range(points.shape[0]):
+        d0 = points[i, 0] - eye[0]
+        d1 = points[i, 1] - eye[1]
+        d2 = points[i, 2] - eye[2]
+        x = d0 * r[0, 0] + d1 * r[0, 1] + d2 * r[0, 2]
+        y = d0 * r[1, 0] + d1 * r[1, 1] + d2 * r[1, 2]
+        z = d0 * r[2, 0] + d1 * r[2, 1] + d2 * r[2, 2]
+        depth[i] = z
+        if orthographic:
+            uv[i, 0] = focal * x + cx
+            uv[i, 1] = focal * y + cy
+            for k in range(3):
+                jac[i, 0, k] = focal * r[0, k]
+                jac[i, 1, k] = focal * r[1, k]
+        else:
+            uv[i, 0] = focal * x / z + cx
+            uv[i, 1] = focal * y / z + cy
+            inv_z = 1.0 / z
+            a = focal * inv_z
+            xz = x * inv_z
+            yz = y * inv_z
+            for k in range(3):
+                jac[i, 0, k] = a * (r[0, k] - xz * r[2, k])
+                jac[i, 1, k] = a * (r[1, k] - yz * r[2, k])

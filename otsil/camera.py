@@ -273,19 +273,36 @@ class Camera:
         rotation rows r₀, r₁, r₂:
         ``∂u/∂p = f/Z (r₀ − X/Z r₂)``, ``∂v/∂p = f/Z (r₁ − Y/Z r₂)``.
         """
-        pc = self.to_camera(points)
-        self._check_depth(pc[:, 2])
-        r = self.rotation
-        n = len(pc)
-        if self.orthographic:
-            return np.broadcast_to(self.focal * r[:2], (n, 2, 3)).copy()
-        inv_z = 1.0 / pc[:, 2]
-        xz = pc[:, 0] * inv_z
-        yz = pc[:, 1] * inv_z
-        jac = np.empty((n, 2, 3))
-        jac[:, 0] = (self.focal * inv_z)[:, None] * (r[0] - xz[:, None] * r[2])
-        jac[:, 1] = (self.focal * inv_z)[:, None] * (r[1] - yz[:, None] * r[2])
-        return jac
+        return self.project_jacobian(points)[2]
+
+    def project_jacobian(self, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`project` and :meth:`jacobian` of the same points in one pass.
+
+        Returns
+        -------
+        uv : ndarray, shape (N, 2)
+        depth : ndarray, shape (N,)
+        jac : ndarray, shape (N, 2, 3)
+            The values of :meth:`project` and :meth:`jacobian`, bit for bit.
+
+        Raises
+        ------
+        BehindCameraError
+            As :meth:`project`.
+        """
+        from otsil._raster_loops import project_points  # numba: loaded on first use
+
+        p = np.ascontiguousarray(points, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise ValueError(f"points must have shape (N, 3), got {p.shape}")
+        n = len(p)
+        uv, depth, jac = np.empty((n, 2)), np.empty(n), np.empty((n, 2, 3))
+        cx, cy = self.principal
+        eye = np.ascontiguousarray(self.eye, dtype=np.float64)
+        rot = np.ascontiguousarray(self.rotation, dtype=np.float64)
+        project_points(p, eye, rot, self.focal, cx, cy, self.orthographic, uv, depth, jac)
+        self._check_depth(depth)
+        return uv, depth, jac
 
     def unproject(self, uv, depth) -> np.ndarray:
         """World points whose projection is ``uv`` (N, 2) at camera depth ``depth`` (N,)."""

@@ -314,10 +314,10 @@ class Vertices(Strategy):
     def sample(self, mesh: Mesh, camera: Camera) -> Samples:
         """The projected vertices, mass 1/V each, and the block-diagonal lift (Eq. 11–12)."""
         v = mesh.vertices
-        uv, _ = camera.project(v)
+        uv, _, jac = camera.project_jacobian(v)
         n = len(v)
         own = np.arange(n)[:, None]
-        lift = _point_lift(camera.jacobian(v), self.lift, own, np.ones((n, 1)), n)
+        lift = _point_lift(jac, self.lift, own, np.ones((n, 1)), n)
         return Samples(uv, np.full(n, 1.0 / n), self.p, lift, self.lift)
 
 
@@ -377,7 +377,7 @@ class Centroids(Strategy):
         v, f = mesh.vertices, mesh.faces
         n_f, n_v = len(f), len(v)
         centroids = (v[f[:, 0]] + v[f[:, 1]] + v[f[:, 2]]) / 3  # as v[f].mean(1), 2x faster
-        uv, _ = camera.project(centroids)
+        uv, _, jac = camera.project_jacobian(centroids)
         if self.weights == "area":
             corners, _ = camera.project(v)
             c = corners[f]
@@ -395,7 +395,7 @@ class Centroids(Strategy):
             valence = np.bincount(corners.ravel(), minlength=n_v).astype(float)
             # 1 / valence per vertex, then per corner (a vertex on no face gets nothing)
             weight = np.divide(1.0, valence, out=np.zeros(n_v), where=valence > 0)[corners]
-        lift = _point_lift(camera.jacobian(centroids), self.lift, corners, weight, n_v)
+        lift = _point_lift(jac, self.lift, corners, weight, n_v)
         return Samples(uv, masses, self.p, lift, self.lift)
 
 

@@ -54,6 +54,41 @@ def test_jacobian_matches_central_differences(params):
 
 @settings(deadline=None, max_examples=30)
 @given(cameras)
+def test_project_jacobian_is_project_and_the_closed_form_jacobian(params):
+    seed, ortho = params
+    rng = np.random.default_rng(seed)
+    cam = random_camera(rng, ortho)
+    p = random_points(rng, 25)
+    uv, depth, jac = cam.project_jacobian(p)
+    ref_uv, ref_depth = cam.project(p)
+    np.testing.assert_array_equal(uv, ref_uv)  # the compiled pass keeps numpy's operation order
+    np.testing.assert_array_equal(depth, ref_depth)
+    # closed form from the camera-frame point (X, Y, Z), rotation rows r0, r1, r2
+    pc = (p - cam.eye) @ cam.rotation.T
+    r, f = cam.rotation, cam.focal
+    if ortho:
+        expected = np.broadcast_to(f * r[:2], (25, 2, 3))
+    else:
+        x, y, z = pc.T
+        expected = np.stack(
+            [
+                f / z[:, None] * (r[0] - (x / z)[:, None] * r[2]),
+                f / z[:, None] * (r[1] - (y / z)[:, None] * r[2]),
+            ],
+            axis=1,
+        )
+    np.testing.assert_allclose(jac, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+    np.testing.assert_array_equal(cam.jacobian(p), jac)
+
+
+def test_project_jacobian_rejects_points_behind_the_camera():
+    cam = Camera.look_at((0.0, 0.0, 3.0), resolution=64)
+    with pytest.raises(ValueError, match="behind the camera"):
+        cam.project_jacobian(np.array([[0.0, 0.0, 5.0], [0.0, 0.0, 0.0]]))
+
+
+@settings(deadline=None, max_examples=30)
+@given(cameras)
 def test_pinv_is_a_right_inverse_and_the_minimal_norm_motion(params):
     seed, ortho = params
     rng = np.random.default_rng(seed)
