@@ -51,7 +51,14 @@ from otsil.camera import Camera
 from otsil.mesh import Mesh, face_areas, face_normals
 from otsil.quality import corner_angles
 
-__all__ = ["RemeshOptions", "remesh", "image_edge_length", "face_budget", "transfer"]
+__all__ = [
+    "RemeshOptions",
+    "remesh",
+    "pinch",
+    "image_edge_length",
+    "face_budget",
+    "transfer",
+]
 
 
 @dataclass(frozen=True)
@@ -493,6 +500,175 @@ def _flip(V, F, twin, out, val, alive_f, nf):
         val[d] += 1
 
 
+@njit(cache=True, nogil=True)
+def _thin_cycles(V, T, F, twin, out, val, collapse):
+    """Every 3-cycle of edges that bounds no face and has all edges below the collapse bound.
+
+    Returns ``(h, c)`` rows: the half-edge ``h`` from ``a`` to ``b`` and the
+    third vertex ``c``, each cycle once (``c`` its largest vertex).
+    """
+    nv = len(V)
+    maxval = 0
+    for v in range(nv):
+        maxval = max(maxval, val[v])
+    buf = np.empty(maxval + 8, dtype=np.int64)
+    stamp = np.full(nv, -1, dtype=np.int64)
+    found = np.empty((16, 2), dtype=np.int64)
+    n = 0
+    for h in range(len(twin)):
+        t = twin[h]
+        if h > t:
+            continue
+        a = _org(F, h)
+        b = _dst(F, h)
+        if _dist(V, a, b) >= collapse * 0.5 * (T[a] + T[b]):
+            continue
+        c0 = _dst(F, _nxt(h))
+        d0 = _dst(F, _nxt(t))
+        na = _ring(F, twin, out, a, buf)
+        for i in range(na):
+            stamp[_dst(F, buf[i])] = h
+        nb = _ring(F, twin, out, b, buf)
+        for i in range(nb):
+            c = _dst(F, buf[i])
+            if stamp[c] != h or c == c0 or c == d0 or c < a or c < b:
+                continue
+            if _dist(V, b, c) >= collapse * 0.5 * (T[b] + T[c]):
+                continue
+            if _dist(V, c, a) >= collapse * 0.5 * (T[c] + T[a]):
+                continue
+            if n == len(found):
+                grown = np.empty((2 * n, 2), dtype=np.int64)
+                grown[:n] = found
+                found = grown
+            found[n, 0] = h
+            found[n, 1] = c
+            n += 1
+    return found[:n]
+
+
+@njit(cache=True, nogil=True)
+def _part(F, twin, start, a, b, c, limit, seen, tick, queue):
+    """Faces reached from face ``start`` without crossing an edge of the cycle (a, b, c).
+
+    Marks them ``tick`` in ``seen`` and returns their number, or -1 once more
+    than ``limit`` are reached.
+    """
+    seen[start] = tick
+    queue[0] = start
+    head = 0
+    tail = 1
+    while head < tail:
+        f = queue[head]
+        head += 1
+        for k in range(3):
+            h = 3 * f + k
+            x = _org(F, h)
+            y = _dst(F, h)
+            if (x == a or x == b or x == c) and (y == a or y == b or y == c):
+                continue  # an edge of the cycle
+            g = twin[h] // 3
+            if seen[g] == tick:
+                continue
+            if tail >= limit:
+                return -1
+            seen[g] = tick
+            queue[tail] = g
+            tail += 1
+    return tail
+
+
+@njit(cache=True, nogil=True)
+def _pinch_parts(V, T, P, F, twin, cycles, thin):
+    """The part each face is removed with (-1: kept), and the triangles closing the cuts.
+
+    Part k is closed by ``caps[k]`` (see :func:`pinch`).
+
+    Each cycle's smaller side (at most half the faces) is a candidate when,
+    closed by its cut, it is a sphere (so the rest keeps its genus) flatter
+    than ``thin`` (see :func:`pinch`) whose vertices beyond the cut are all
+    ``P`` (the caller's ``where``); candidates go largest first, and
+    one that shares a vertex with a part already removed waits for the next
+    round (an enclosing part has taken it, or the cut is no longer there).
+    """
+    nf = len(F)
+    nv = len(V)
+    limit = nf // 2
+    seen = np.full(nf, -1, dtype=np.int64)
+    queue = np.empty(nf, dtype=np.int64)
+    n_c = len(cycles)
+    size = np.full(n_c, -1, dtype=np.int64)
+    start = np.empty(n_c, dtype=np.int64)
+    tick = 0
+    for i in range(n_c):
+        h = cycles[i, 0]
+        a = _org(F, h)
+        b = _dst(F, h)
+        c = cycles[i, 1]
+        for f0 in (h // 3, twin[h] // 3):
+            tick += 1
+            m = _part(F, twin, f0, a, b, c, limit, seen, tick, queue)
+            if m > 0:
+                size[i] = m
+                start[i] = f0
+                break
+    part = np.full(nf, -1, dtype=np.int64)
+    touched = np.zeros(nv, dtype=np.bool_)
+    vstamp = np.full(nv, -1, dtype=np.int64)
+    caps = np.empty((n_c, 3), dtype=np.int64)
+    n_caps = 0
+    for i in np.argsort(-size, kind="mergesort"):
+        if size[i] <= 0:
+            break
+        h = cycles[i, 0]
+        a = _org(F, h)
+        b = _dst(F, h)
+        c = cycles[i, 1]
+        tick += 1
+        m = _part(F, twin, start[i], a, b, c, limit, seen, tick, queue)
+        ok = True
+        area = 0.0
+        volume = 0.0
+        n_vert = 0
+        for j in range(m):
+            f = queue[j]
+            for k in range(3):
+                v = F[f, k]
+                if touched[v] or not (P[v] or v == a or v == b or v == c):
+                    ok = False  # outside ``where``
+                if vstamp[v] != tick:
+                    vstamp[v] = tick
+                    n_vert += 1
+            p, q, r = V[F[f, 0]], V[F[f, 1]], V[F[f, 2]]
+            nrm = _normal(p, q, r)
+            area += 0.5 * np.sqrt(_dot(nrm, nrm))
+            volume += _dot(p, nrm) / 6.0
+        if not ok:
+            continue
+        # the part's boundary runs a -> b when it holds h's face, b -> a when it holds the
+        # twin's; the triangle closing the rest has the part's orientation, the one
+        # closing the part the opposite
+        x, y = (a, b) if start[i] == h // 3 else (b, a)
+        nrm = _normal(V[y], V[x], V[c])
+        area += 0.5 * np.sqrt(_dot(nrm, nrm))
+        volume += _dot(V[y], nrm) / 6.0
+        euler = n_vert - (3 * (m + 1)) // 2 + (m + 1)
+        # mean thickness 2V/A against the radius of a round tube through the cut
+        radius = (_dist(V, a, b) + _dist(V, b, c) + _dist(V, c, a)) / (2.0 * np.pi)
+        if euler != 2 or 2.0 * abs(volume) >= thin * radius * area:
+            continue
+        for j in range(m):
+            f = queue[j]
+            part[f] = n_caps
+            for k in range(3):
+                touched[F[f, k]] = True
+        caps[n_caps, 0] = x
+        caps[n_caps, 1] = y
+        caps[n_caps, 2] = c
+        n_caps += 1
+    return part, caps[:n_caps]
+
+
 # --------------------------------------------------------------------------- geometry
 
 
@@ -702,6 +878,134 @@ def _topology(v, f, t, pinned, options: RemeshOptions):
     new_index[keep_v] = np.arange(len(keep_v))
     faces = new_index[F[:n_f][alive_f[:n_f]]]
     return V[keep_v], faces, T[keep_v], P[keep_v]
+
+
+# --------------------------------------------------------------------------- pinching
+
+
+def pinch(
+    mesh: Mesh, target_length, *, camera=None, thin: float = 0.25, collapse: float = 0.8
+) -> Mesh:
+    """Pinch off the flat parts of a closed mesh that are thinner than its edges.
+
+    A tube or a fin that a morph squeezes below the edge length ends, after
+    an isotropic remesh, as a tube of three edges around: no edge collapse can
+    shorten it without breaking the link condition (its two ends would share
+    more than two neighbours), so its faces stay slivers of almost no area,
+    remesh after remesh. Such a part is cut off by three edges that bound no
+    face; this removes it and closes the cut with one triangle, when
+
+    - each of the three edges is shorter than ``collapse`` × its target (the
+      tube is thinner than the mesh can resolve),
+    - the part is at most half the faces and, closed by that triangle, a
+      sphere (so the rest keeps its genus and Euler characteristic),
+    - it is flat: its mean thickness (twice its enclosed volume over its
+      area) is below ``thin`` × the radius of a round tube through the cut
+      (the cut's perimeter / 2π); a round tube scores 1, a cone 2/3, one of
+      triangular section about 0.4,
+    - and, with ``camera``, removing it leaves the silhouette as it is.
+
+    Nested parts go largest first; one that shares a vertex with a part
+    already removed is left for the next call.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Closed, manifold and consistently oriented.
+    target_length : float or array_like, shape (V,)
+        The edge length the mesh was remeshed to (as :func:`remesh` takes it).
+    camera : Camera or sequence of Camera, optional
+        Keep every part whose removal changes what one of these cameras sees
+        (the rendered mask): the parts are removed, the masks compared, and
+        the parts that project near a changed pixel (within one target edge)
+        are restored, until no pixel changes. A morph passes its view, so a
+        pinch only ever removes surface the silhouette does not show; a thin
+        spike's tip, which can be flat to this test once it is thinner than
+        its edges, is kept where it shows. None: no such check.
+    thin : float
+        See above; 0 pinches nothing.
+    collapse : float
+        See above (:class:`RemeshOptions`' collapse bound), in (0, 1).
+
+    Returns
+    -------
+    Mesh
+        ``mesh`` itself when nothing is pinched, else a new closed, manifold,
+        oriented mesh with the same Euler characteristic, the kept vertices
+        unmoved.
+
+    Raises
+    ------
+    ValueError
+        If the mesh is open, non-manifold or inconsistently oriented, a target
+        is not positive and finite, or ``thin`` or ``collapse`` is out of range.
+
+    Examples
+    --------
+    >>> from otsil import shapes
+    >>> m = shapes.sphere(2)
+    >>> pinch(m, 0.1) is m  # nothing thinner than its edges
+    True
+    """
+    if not isinstance(mesh, Mesh):
+        raise TypeError(f"mesh must be an otsil.mesh.Mesh, got {type(mesh).__name__}")
+    if not (np.isfinite(thin) and thin >= 0):
+        raise ValueError(f"thin must be a non-negative number, got {thin!r}")
+    if not 0 < collapse < 1:
+        raise ValueError(f"collapse must be in (0, 1), got {collapse!r}")
+    cameras = [] if camera is None else [camera] if isinstance(camera, Camera) else list(camera)
+    if not all(isinstance(c, Camera) for c in cameras):
+        raise TypeError("camera must be an otsil.camera.Camera or a sequence of them")
+    nv = mesh.n_vertices
+    t = _targets(target_length, nv)
+    v, f = mesh.vertices, mesh.faces
+    twin = _half_edges(f, nv)
+    out, val, bad = _setup(f, twin, nv)
+    if bad >= 0:
+        raise ValueError(f"vertex {bad} is non-manifold (its faces form more than one fan)")
+    cycles = _thin_cycles(v, t, f, twin, out, val, collapse) if thin > 0 else np.empty((0, 2))
+    allowed = np.ones(nv, dtype=bool)
+    seen = [_mask(mesh, c) for c in cameras]
+    while len(cycles):
+        part, caps = _pinch_parts(v, t, allowed, f, twin, cycles, thin)
+        if len(caps) == 0:
+            break
+        kept = part < 0
+        faces = np.concatenate([f[kept], caps])
+        keep = np.zeros(nv, dtype=bool)
+        keep[faces.ravel()] = True
+        pinched = Mesh(v[keep], (np.cumsum(keep) - 1)[faces])
+        # what shows: a removed face covering a pixel that is now empty, or a cap covering
+        # one that was empty (then the faces of its part at the cut)
+        shown = np.zeros(len(f), dtype=bool)
+        cap_part = np.concatenate([np.full(int(kept.sum()), -1), np.arange(len(caps))])
+        for c, before in zip(cameras, seen, strict=True):
+            after = _mask(pinched, c)
+            shown[_covering(mesh, c, before & ~after, part)] = True
+            for k in cap_part[_covering(pinched, c, after & ~before, cap_part)]:
+                shown[(part == k) & np.isin(f, caps[k]).any(axis=1)] = True
+        if not shown.any():
+            return pinched
+        # keep their vertices, so no part through them goes; the others are tried again
+        allowed[f[shown].ravel()] = False
+    return mesh
+
+
+def _mask(mesh: Mesh, camera: Camera) -> np.ndarray:
+    from otsil.raster import rasterize_mask
+
+    return rasterize_mask(mesh, camera)
+
+
+def _covering(mesh: Mesh, camera: Camera, pixels: np.ndarray, label: np.ndarray) -> np.ndarray:
+    """The faces with ``label[face]`` ≥ 0 whose projection covers one of ``pixels``."""
+    from otsil.raster import rasterize
+
+    if not pixels.any():
+        return np.empty(0, dtype=np.int64)
+    frags = rasterize(mesh, camera, fragments=True).fragments
+    hit = pixels.ravel()[frags.pixel] & (label[frags.face] >= 0)
+    return np.unique(frags.face[hit])
 
 
 # --------------------------------------------------------------------------- image-space targets

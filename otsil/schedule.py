@@ -60,6 +60,11 @@ class Remesher:
         finer surface to fit its outline with (None, the default: edges
         always scale with the image, one budget at every size; why it is off:
         ``docs/results.md``, hard targets).
+    thin : float
+        Before remeshing, pinch off the flat parts thinner than the edges
+        (:func:`otsil.remesh.pinch` with this ``thin``; 0: never). A part of the
+        surface that the morph squeezes below the edge length (a finger pressed
+        into the body) ends as a tube of slivers that no remesh can shorten.
 
     Examples
     --------
@@ -78,10 +83,13 @@ class Remesher:
     max_faces: int | None = 25_000
     first: int | None = None
     finest: int | None = None
+    thin: float = 0.25
 
     def __post_init__(self):
         if not (np.isfinite(self.pixels) and self.pixels > 0):
             raise ValueError(f"pixels must be a positive number, got {self.pixels!r}")
+        if not (np.isfinite(self.thin) and self.thin >= 0):
+            raise ValueError(f"thin must be a non-negative number, got {self.thin!r}")
         names = ("reference", "every")
         optional = ("max_faces", "first", "finest")
         names += tuple(n for n in optional if getattr(self, n) is not None)
@@ -111,10 +119,15 @@ class Remesher:
         due = it % self.every == 0 or it == self.first
         if it == 0 or not due or (self.until is not None and it > self.until):
             return None
-        from otsil.remesh import face_budget, image_edge_length, remesh
+        from otsil.remesh import pinch, remesh
+
+        if self.thin > 0:
+            mesh = pinch(mesh, self._length(mesh), thin=self.thin)
+        return remesh(mesh, self._length(mesh))
+
+    def _length(self, mesh: Mesh) -> np.ndarray:
+        from otsil.remesh import face_budget, image_edge_length
 
         length = image_edge_length(mesh, self.camera, self.edge_pixels())
         budget = self.face_budget()
-        if budget is not None:
-            length = face_budget(mesh, length, budget)
-        return remesh(mesh, length)
+        return length if budget is None else face_budget(mesh, length, budget)

@@ -17,7 +17,14 @@ from otsil.camera import Camera
 from otsil.mesh import Mesh, face_areas, face_normals
 from otsil.quality import corner_angles, min_angles, small_face_share
 from otsil.raster import rasterize_mask
-from otsil.remesh import RemeshOptions, face_budget, image_edge_length, remesh, transfer
+from otsil.remesh import (
+    RemeshOptions,
+    face_budget,
+    image_edge_length,
+    pinch,
+    remesh,
+    transfer,
+)
 
 # --------------------------------------------------------------------------- independent checks
 
@@ -448,3 +455,147 @@ def test_face_budget_leaves_a_coarse_target_alone():
 def test_face_budget_rejects_a_bad_budget(bad):
     with pytest.raises(ValueError, match="max_faces"):
         face_budget(shapes.sphere(1), 0.1, bad)
+
+
+# --------------------------------------------------------------------------- pinching
+
+
+def _with_tube(base, face, rings, length, squeeze, axis=None, across=None):
+    """``base`` with ``face`` replaced by a closed tube of three edges around.
+
+    The tube leaves along ``axis`` (default: the face's normal) in ``rings``
+    rings of the face's three corners, ``length`` long, its section the face's
+    own squeezed along ``across`` (default: one direction in the face's plane)
+    to ``squeeze`` of its width (1: the face's shape, ~0: flat), and ends in a
+    tip. Faces are oriented like ``base``'s.
+    """
+    v, f = base.vertices, base.faces
+    a, b, c = f[face]
+    tri = v[[a, b, c]]
+    centre = tri.mean(axis=0)
+    normal = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+    normal /= np.linalg.norm(normal)
+    axis = normal if axis is None else np.asarray(axis, float) / np.linalg.norm(axis)
+    u = np.cross(normal, tri[1] - tri[0]) if across is None else np.asarray(across, float)
+    u /= np.linalg.norm(u)
+    off = tri - centre
+    flat = off - (1 - squeeze) * np.outer(off @ u, u)
+    verts, faces = list(v), [tuple(x) for i, x in enumerate(f.tolist()) if i != face]
+    ring = [a, b, c]
+    for k in range(1, rings + 1):
+        new = [len(verts) + i for i in range(3)]
+        verts += list(centre + axis * length * k / (rings + 1) + flat)
+        for i in range(3):  # the wall between ring k - 1 and ring k
+            x0, y0, x1, y1 = ring[i], ring[(i + 1) % 3], new[i], new[(i + 1) % 3]
+            faces += [(x0, y0, y1), (x0, y1, x1)]
+        ring = new
+    tip = len(verts)
+    verts.append(centre + axis * length)
+    faces += [(ring[i], ring[(i + 1) % 3], tip) for i in range(3)]
+    return Mesh(np.array(verts), np.array(faces))
+
+
+def _same_faces(m, base):
+    """``m`` has ``base``'s vertices (the first ones, unmoved) and exactly its faces."""
+    rot = {tuple(np.roll(x, -int(np.argmin(x)))) for x in base.faces.tolist()}
+    got = {tuple(np.roll(x, -int(np.argmin(x)))) for x in m.faces.tolist()}
+    return (
+        m.n_vertices == base.n_vertices and np.array_equal(m.vertices, base.vertices) and got == rot
+    )
+
+
+def _check_valid(m, euler):
+    assert np.all(_undirected_counts(m.faces) == 2), "not closed or not edge-manifold"
+    assert _is_oriented(m.faces), "orientation not consistent"
+    assert _single_fans(m.faces, m.n_vertices), "a vertex is not a single fan"
+    assert np.unique(m.faces).size == m.n_vertices, "unreferenced vertices"
+    assert _euler(m) == euler
+
+
+def test_pinch_removes_a_flat_tube_thinner_than_the_edges_and_closes_its_cut():
+    base = shapes.sphere(2)  # edges about 0.33
+    tubed = _with_tube(base, 7, rings=6, length=0.8, squeeze=0.02)
+    _check_valid(tubed, 2)
+    r = pinch(tubed, 0.5)  # the cut's edges are below 0.8 x 0.5
+    _check_valid(r, 2)
+    assert _same_faces(r, base)  # the tube gone, the sphere's face back with its orientation
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        dict(squeeze=1.0, t=0.5),  # a round tube (of triangular section) is no fin
+        dict(squeeze=0.5, t=0.5),
+        dict(squeeze=0.02, t=0.3),  # the cut's edges are longer than 0.8 x 0.3: resolved
+        dict(squeeze=0.02, t=0.5, thin=0.0),  # off
+    ],
+)
+def test_pinch_keeps_a_round_or_resolved_tube(case):
+    tubed = _with_tube(shapes.sphere(2), 7, rings=6, length=1.6, squeeze=case["squeeze"])
+    assert pinch(tubed, case["t"], thin=case.get("thin", 0.25)) is tubed
+
+
+def test_pinch_with_a_camera_keeps_what_the_silhouette_shows():
+    base = shapes.sphere(2)
+    cam = Camera.look_at((0, 0, 4), resolution=96)
+    centres = base.vertices[base.faces].mean(axis=1)
+    facing = int(np.argmax(centres[:, 2]))  # the face nearest the camera
+    rim = int(np.argmax(centres[:, 0]))  # the face farthest right
+    hidden = _with_tube(base, facing, 6, 0.8, 0.02, axis=(0, 0, 1))  # seen end-on
+    # a fin out of the outline, flat in the image plane: it shows
+    shown = _with_tube(base, rim, 6, 0.8, 0.02, axis=(1, 0, 0), across=(0, 0, 1))
+    seen = rasterize_mask(shown, cam)
+    assert (seen & ~rasterize_mask(base, cam)).sum() > 5
+    assert _same_faces(pinch(hidden, 0.5, camera=cam), base)
+    blind = pinch(shown, 0.5)
+    assert _same_faces(blind, base)  # without the camera it goes, and the silhouette changes
+    assert not np.array_equal(rasterize_mask(blind, cam), seen)
+    kept = pinch(shown, 0.5, camera=cam)
+    _check_valid(kept, 2)
+    np.testing.assert_array_equal(rasterize_mask(kept, cam), seen)
+    assert kept.n_faces > base.n_faces + 10  # most of the fin is still there
+
+
+@settings(max_examples=10, deadline=None, derandomize=True)
+@given(
+    level=st.integers(1, 2),
+    faces=st.lists(st.integers(0, 79), min_size=1, max_size=3, unique=True),
+    rings=st.integers(1, 8),
+    length=st.floats(0.1, 2.0),
+    squeeze=st.sampled_from([0.0, 0.01, 0.03, 0.2, 0.5, 1.0]),
+    t=st.floats(0.2, 1.5),
+)
+def test_pinch_keeps_a_closed_oriented_manifold(level, faces, rings, length, squeeze, t):
+    base = shapes.sphere(level)
+    m = base
+    for face in sorted(faces, reverse=True):  # the later faces' indices stay valid
+        m = _with_tube(m, face, rings, length, squeeze)
+    r = m
+    for _ in range(len(faces) + 1):  # tubes on neighbouring faces go one call at a time
+        again = pinch(r, t)
+        _check_valid(again, 2)
+        # the kept vertices are not moved
+        assert cKDTree(r.vertices).query(again.vertices)[0].max() == 0.0
+        if again is r:
+            break
+        r = again
+    tri = base.vertices[base.faces[faces]]
+    resolved = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max() >= 0.8 * t
+    if squeeze < 0.05 and not resolved:  # flat tubes thinner than the edges all go
+        assert _same_faces(r, base)
+
+
+def test_pinch_rejects_bad_input():
+    m = shapes.sphere(1)
+    with pytest.raises(ValueError, match="thin"):
+        pinch(m, 0.1, thin=-1.0)
+    with pytest.raises(ValueError, match="collapse"):
+        pinch(m, 0.1, collapse=1.5)
+    with pytest.raises(ValueError, match="positive"):
+        pinch(m, -0.1)
+    with pytest.raises(ValueError, match="not closed"):
+        pinch(Mesh(m.vertices, m.faces[1:]), 0.2)
+    with pytest.raises(TypeError, match="Camera"):
+        pinch(m, 0.1, camera="front")
+    with pytest.raises(TypeError, match="Mesh"):
+        pinch((m.vertices, m.faces), 0.1)
