@@ -239,6 +239,11 @@ class Refiner(Protocol):
     (:meth:`otsil.Integrator.reset`: hyper-parameters kept, moments reset),
     drops the transport warm starts and recomputes the face topology of the
     silhouette rasterizer (:func:`otsil.raster.mask_topology`).
+
+    A refiner may also have a ``finish(mesh)`` method: called once after the
+    last iteration, its mesh (which must keep the silhouette) becomes the
+    result's, with its faces from the last iteration on
+    (:meth:`otsil.schedule.Remesher.finish` removes slivers).
     """
 
     def __call__(self, record: IterationRecord, mesh: Mesh) -> Mesh | None: ...
@@ -551,6 +556,7 @@ def morph(
         bar.close()
     if stopped in ("diverged", "error"):
         warnings.warn(message + "; keeping the last good mesh", RuntimeWarning, stacklevel=2)
+    mesh = _finished(refine, mesh, faces, history[-1].iteration)
     snapshots[history[-1].iteration] = mesh.vertices
     first = views[0]
     return MorphResult(
@@ -690,6 +696,16 @@ def _transfer(old: Mesh, new: Mesh):
     from otsil.remesh import transfer
 
     return lambda values: transfer(values, old, new)
+
+
+def _finished(refine, mesh: Mesh, faces: dict, last: int) -> Mesh:
+    """The refiner's ``finish(mesh)`` (:class:`Refiner`), its faces recorded from ``last`` on."""
+    finish = getattr(refine, "finish", None)
+    new = None if finish is None else _refined(finish(mesh))
+    if new is None or new is mesh:
+        return mesh
+    faces[last] = new.faces
+    return new
 
 
 def _refined(mesh) -> Mesh | None:

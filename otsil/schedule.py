@@ -61,11 +61,14 @@ class Remesher:
         always scale with the image, one budget at every size; why it is off:
         ``docs/results.md``, hard targets).
     thin : float
-        Before remeshing, pinch off the flat parts thinner than the edges
-        (:func:`otsil.remesh.pinch` with this ``thin``; 0: never). A part of the
-        surface that the morph squeezes below the edge length (a finger pressed
-        into the body) ends as a tube of slivers that no remesh can shorten.
-
+        When the run ends (:meth:`finish`), pinch off the flat parts thinner
+        than the edges whose removal leaves the camera's silhouette as it is
+        (:func:`otsil.remesh.pinch` with this ``thin`` and the camera; 0:
+        never). A part of the surface that the morph squeezes below the edge
+        length (a finger pressed into the body) ends as a tube of slivers that
+        no remesh can shorten. Not during the run: removing even hidden parts
+        changes how the surface moves next, for the worse on some targets
+        (``docs/results.md``, Armadillo → Suzanne).
     Examples
     --------
     >>> from otsil import Camera, shapes
@@ -119,11 +122,25 @@ class Remesher:
         due = it % self.every == 0 or it == self.first
         if it == 0 or not due or (self.until is not None and it > self.until):
             return None
-        from otsil.remesh import pinch, remesh
+        from otsil.remesh import remesh
 
-        if self.thin > 0:
-            mesh = pinch(mesh, self._length(mesh), thin=self.thin)
         return remesh(mesh, self._length(mesh))
+
+    def finish(self, mesh: Mesh) -> Mesh:
+        """``mesh`` without its flat parts thinner than its edges that the camera does not see.
+
+        What :func:`otsil.morph` calls once after the last iteration (see
+        ``thin``); the silhouette in ``camera`` is unchanged, pixel for pixel.
+        Returns ``mesh`` itself when nothing is pinched.
+        """
+        from otsil.remesh import pinch
+
+        for _ in range(3 if self.thin > 0 else 0):  # a pass leaves parts next to a pinched one
+            pinched = pinch(mesh, self._length(mesh), camera=self.camera, thin=self.thin)
+            if pinched is mesh:
+                break
+            mesh = pinched
+        return mesh
 
     def _length(self, mesh: Mesh) -> np.ndarray:
         from otsil.remesh import face_budget, image_edge_length

@@ -97,3 +97,27 @@ def test_remesher_edges_stop_growing_with_the_image_beyond_finest():
     mesh = normalize(shapes.sphere(3))
     faces = [r(_rec(10), mesh).n_faces for r in (small, large)]
     assert faces[1] > 3 * faces[0]  # the finer camera's surface is finer
+
+
+def test_remesher_finish_pinches_a_hidden_flat_tube_and_keeps_the_silhouette():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_remesh import _same_faces, _with_tube
+
+    from otsil.raster import rasterize_mask
+
+    base = shapes.sphere(2)
+    cam = Camera.look_at((0, 0, 4), resolution=96)
+    facing = int(np.argmax(base.vertices[base.faces].mean(axis=1)[:, 2]))
+    hidden = _with_tube(base, facing, 6, 0.8, 0.02, axis=(0, 0, 1))  # seen end-on
+    # edges of 24 px (about 0.55 at its depth): 0.8 x that is longer than the tube's section
+    r = Remesher(cam, pixels=16.0, reference=64)
+    done = r.finish(hidden)
+    assert _same_faces(done, base) and is_closed(done.faces)
+    np.testing.assert_array_equal(rasterize_mask(done, cam), rasterize_mask(hidden, cam))
+    assert Remesher(cam, pixels=16.0, reference=64, thin=0.0).finish(hidden) is hidden
+    assert r.finish(base) is base
+    with pytest.raises(ValueError, match="thin"):
+        Remesher(cam, thin=-1.0)
