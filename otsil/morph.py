@@ -16,7 +16,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -240,9 +240,10 @@ class Refiner(Protocol):
     drops the transport warm starts and recomputes the face topology of the
     silhouette rasterizer (:func:`otsil.raster.mask_topology`).
 
-    A refiner may also have a ``finish(mesh)`` method: called once after the
-    last iteration, its mesh (which must keep the silhouette) becomes the
-    result's, with its faces from the last iteration on
+    A refiner may also have a ``finish(mesh, target)`` method (``target``: the
+    first view's mask): called once after the last iteration, its mesh
+    becomes the result's, with its faces from the last iteration on, and the
+    last record's IoUs are measured again on it
     (:meth:`otsil.schedule.Remesher.finish` removes slivers).
     """
 
@@ -556,7 +557,7 @@ def morph(
         bar.close()
     if stopped in ("diverged", "error"):
         warnings.warn(message + "; keeping the last good mesh", RuntimeWarning, stacklevel=2)
-    mesh = _finished(refine, mesh, faces, history[-1].iteration)
+    mesh = _finished(refine, mesh, faces, history, views)
     snapshots[history[-1].iteration] = mesh.vertices
     first = views[0]
     return MorphResult(
@@ -698,13 +699,18 @@ def _transfer(old: Mesh, new: Mesh):
     return lambda values: transfer(values, old, new)
 
 
-def _finished(refine, mesh: Mesh, faces: dict, last: int) -> Mesh:
-    """The refiner's ``finish(mesh)`` (:class:`Refiner`), its faces recorded from ``last`` on."""
+def _finished(refine, mesh: Mesh, faces: dict, history: list, views) -> Mesh:
+    """The refiner's ``finish`` (:class:`Refiner`): its faces and the last record's IoUs."""
+    from otsil.raster import mask_topology
+
     finish = getattr(refine, "finish", None)
-    new = None if finish is None else _refined(finish(mesh))
+    new = None if finish is None else _refined(finish(mesh, views[0].mask))
     if new is None or new is mesh:
         return mesh
-    faces[last] = new.faces
+    last = history[-1]
+    faces[last.iteration] = new.faces
+    scores, _ = _scores(new, views, mask_topology(new.faces))
+    history[-1] = replace(last, iou=float(np.mean(scores)), view_iou=scores)
     return new
 
 

@@ -884,7 +884,13 @@ def _topology(v, f, t, pinned, options: RemeshOptions):
 
 
 def pinch(
-    mesh: Mesh, target_length, *, camera=None, thin: float = 0.25, collapse: float = 0.8
+    mesh: Mesh,
+    target_length,
+    *,
+    camera=None,
+    target=None,
+    thin: float = 0.25,
+    collapse: float = 0.8,
 ) -> Mesh:
     """Pinch off the flat parts of a closed mesh that are thinner than its edges.
 
@@ -922,6 +928,11 @@ def pinch(
         pinch only ever removes surface the silhouette does not show; a thin
         spike's tip, which can be flat to this test once it is thinner than
         its edges, is kept where it shows. None: no such check.
+    target : ndarray (H, W) bool, or sequence of them, optional
+        One target mask per camera: then a change is allowed where it takes
+        the mask towards the target (a pixel uncovered outside the target, or
+        covered inside it), so a pinch never moves a silhouette away from its
+        target. None: no pixel may change.
     thin : float
         See above; 0 pinches nothing.
     collapse : float
@@ -956,6 +967,15 @@ def pinch(
     cameras = [] if camera is None else [camera] if isinstance(camera, Camera) else list(camera)
     if not all(isinstance(c, Camera) for c in cameras):
         raise TypeError("camera must be an otsil.camera.Camera or a sequence of them")
+    if target is None:
+        goals = [None] * len(cameras)
+    else:
+        goals = [target] if isinstance(target, np.ndarray) and target.ndim == 2 else list(target)
+        goals = [np.asarray(g, dtype=bool) for g in goals]
+        if len(goals) != len(cameras) or any(
+            g.shape != (c.height, c.width) for g, c in zip(goals, cameras, strict=False)
+        ):
+            raise ValueError("target must give one mask per camera, each of the camera's size")
     nv = mesh.n_vertices
     t = _targets(target_length, nv)
     v, f = mesh.vertices, mesh.faces
@@ -975,14 +995,18 @@ def pinch(
         keep = np.zeros(nv, dtype=bool)
         keep[faces.ravel()] = True
         pinched = Mesh(v[keep], (np.cumsum(keep) - 1)[faces])
-        # what shows: a removed face covering a pixel that is now empty, or a cap covering
-        # one that was empty (then the faces of its part at the cut)
+        # what shows (and moves away from the target): a removed face covering a pixel
+        # that is now empty, or a cap covering one that was empty (then the faces of its
+        # part at the cut)
         shown = np.zeros(len(f), dtype=bool)
         cap_part = np.concatenate([np.full(int(kept.sum()), -1), np.arange(len(caps))])
-        for c, before in zip(cameras, seen, strict=True):
+        for c, before, goal in zip(cameras, seen, goals, strict=True):
             after = _mask(pinched, c)
-            shown[_covering(mesh, c, before & ~after, part)] = True
-            for k in cap_part[_covering(pinched, c, after & ~before, cap_part)]:
+            lost, won = before & ~after, after & ~before
+            if goal is not None:  # changes towards the target are welcome
+                lost, won = lost & goal, won & ~goal
+            shown[_covering(mesh, c, lost, part)] = True
+            for k in cap_part[_covering(pinched, c, won, cap_part)]:
                 shown[(part == k) & np.isin(f, caps[k]).any(axis=1)] = True
         if not shown.any():
             return pinched

@@ -62,13 +62,15 @@ class Remesher:
         ``docs/results.md``, hard targets).
     thin : float
         When the run ends (:meth:`finish`), pinch off the flat parts thinner
-        than the edges whose removal leaves the camera's silhouette as it is
-        (:func:`otsil.remesh.pinch` with this ``thin`` and the camera; 0:
-        never). A part of the surface that the morph squeezes below the edge
-        length (a finger pressed into the body) ends as a tube of slivers that
-        no remesh can shorten. Not during the run: removing even hidden parts
-        changes how the surface moves next, for the worse on some targets
-        (``docs/results.md``, Armadillo → Suzanne).
+        than the edges whose removal does not move the camera's silhouette
+        away from the target (:func:`otsil.remesh.pinch` with this ``thin``,
+        the camera and its target; 0: never). A part of the surface that the
+        morph squeezes below the edge length (a finger pressed into the body)
+        ends as a tube of slivers that no remesh can shorten. Not during the
+        run: removing even hidden parts changes how the surface moves next,
+        for the worse on some targets (``docs/results.md``, Armadillo →
+        Suzanne).
+
     Examples
     --------
     >>> from otsil import Camera, shapes
@@ -126,17 +128,21 @@ class Remesher:
 
         return remesh(mesh, self._length(mesh))
 
-    def finish(self, mesh: Mesh) -> Mesh:
+    def finish(self, mesh: Mesh, target=None) -> Mesh:
         """``mesh`` without its flat parts thinner than its edges that the camera does not see.
 
         What :func:`otsil.morph` calls once after the last iteration (see
-        ``thin``); the silhouette in ``camera`` is unchanged, pixel for pixel.
-        Returns ``mesh`` itself when nothing is pinched.
+        ``thin``), with the camera's target mask: the silhouette in ``camera``
+        changes only towards ``target`` (a sub-resolution fin sticking out of
+        it goes); without a target it is unchanged, pixel for pixel. Returns
+        ``mesh`` itself when nothing is pinched.
         """
         from otsil.remesh import pinch
 
         for _ in range(3 if self.thin > 0 else 0):  # a pass leaves parts next to a pinched one
-            pinched = pinch(mesh, self._length(mesh), camera=self.camera, thin=self.thin)
+            pinched = pinch(
+                mesh, self._length(mesh), camera=self.camera, target=target, thin=self.thin
+            )
             if pinched is mesh:
                 break
             mesh = pinched

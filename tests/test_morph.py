@@ -213,7 +213,7 @@ def test_refine_hook_subdivides_once_and_the_loop_rebinds_to_the_new_faces():
 
 
 def test_refine_finish_is_called_once_at_the_end_and_gives_the_result_mesh():
-    from otsil.mesh import subdivide
+    from otsil.mesh import Mesh, subdivide
 
     calls = []
 
@@ -221,21 +221,25 @@ def test_refine_finish_is_called_once_at_the_end_and_gives_the_result_mesh():
         def __call__(self, record, mesh):
             return None
 
-        def finish(self, mesh):
-            calls.append(mesh.n_faces)
-            return subdivide(mesh)  # the silhouette of the flat-faced mesh is kept
+        def finish(self, mesh, target):
+            calls.append((mesh.n_faces, target.shape))
+            v = mesh.vertices * 0.9  # shrunk: the last IoU is measured again
+            return subdivide(Mesh(v, mesh.faces))
 
     start = shapes.sphere(1)
     r = morph(start, ellipse_mask(), strategy="centroids", iterations=4, save=(2,), refine=Refine())
-    assert calls == [start.n_faces]  # once, after the last iteration
+    before = morph(start, ellipse_mask(), strategy="centroids", iterations=4, refine=None)
+    assert calls == [(start.n_faces, ellipse_mask().shape)]  # once, after the last iteration
     assert r.mesh.n_faces == 4 * start.n_faces and sorted(r.faces) == [0, 4]
     np.testing.assert_array_equal(r.mesh_at(4).faces, r.mesh.faces)
     assert r.mesh_at(2).n_faces == start.n_faces
     assert iou(rasterize(r.mesh, r.camera).mask, ellipse_mask()) == pytest.approx(r.iou[-1])
+    assert abs(r.iou[-1] - before.iou[-1]) > 0.01  # measured on the finished mesh
+    np.testing.assert_array_equal(r.iou[:-1], before.iou[:-1])
     with pytest.raises(TypeError, match="refine must return"):
 
         class Bad(Refine):
-            def finish(self, mesh):
+            def finish(self, mesh, target):
                 return mesh.vertices
 
         morph(start, ellipse_mask(), strategy="centroids", iterations=1, refine=Bad())
