@@ -929,10 +929,10 @@ def pinch(
         spike's tip, which can be flat to this test once it is thinner than
         its edges, is kept where it shows. None: no such check.
     target : ndarray (H, W) bool, or sequence of them, optional
-        One target mask per camera: then a change is allowed where it takes
-        the mask towards the target (a pixel uncovered outside the target, or
-        covered inside it), so a pinch never moves a silhouette away from its
-        target. None: no pixel may change.
+        One target mask per camera: then a part may go when it changes at
+        least as many pixels towards the target (uncovered outside it, or
+        covered inside it) as away from it, so the pixels that disagree with
+        the target never grow in number. None: no pixel may change.
     thin : float
         See above; 0 pinches nothing.
     collapse : float
@@ -995,23 +995,30 @@ def pinch(
         keep = np.zeros(nv, dtype=bool)
         keep[faces.ravel()] = True
         pinched = Mesh(v[keep], (np.cumsum(keep) - 1)[faces])
-        # what shows (and moves away from the target): a removed face covering a pixel
-        # that is now empty, or a cap covering one that was empty (then the faces of its
-        # part at the cut)
-        shown = np.zeros(len(f), dtype=bool)
-        cap_part = np.concatenate([np.full(int(kept.sum()), -1), np.arange(len(caps))])
+        # what each part changes: pixels its removed faces covered that are now empty,
+        # and pixels its cap covers that were empty; away from the target (every change
+        # without one) or towards it
+        n = len(caps)
+        away, towards = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+        blame = np.zeros(len(f), dtype=bool)  # the faces to keep if their part must stay
+        cap_part = np.concatenate([np.full(int(kept.sum()), -1), np.arange(n)])
         for c, before, goal in zip(cameras, seen, goals, strict=True):
             after = _mask(pinched, c)
             lost, won = before & ~after, after & ~before
-            if goal is not None:  # changes towards the target are welcome
-                lost, won = lost & goal, won & ~goal
-            shown[_covering(mesh, c, lost, part)] = True
-            for k in cap_part[_covering(pinched, c, won, cap_part)]:
-                shown[(part == k) & np.isin(f, caps[k]).any(axis=1)] = True
-        if not shown.any():
+            bad_lost, bad_won = (lost, won) if goal is None else (lost & goal, won & ~goal)
+            away += _pixels_by(mesh, c, bad_lost, part, n)
+            away += _pixels_by(pinched, c, bad_won, cap_part, n)
+            towards += _pixels_by(mesh, c, lost & ~bad_lost, part, n)
+            towards += _pixels_by(pinched, c, won & ~bad_won, cap_part, n)
+            blame[_covering(mesh, c, bad_lost, part)] = True
+            for k in cap_part[_covering(pinched, c, bad_won, cap_part)]:
+                blame[(part == k) & np.isin(f, caps[k]).any(axis=1)] = True
+        stays = away > towards  # a part may move pixels away as long as it moves more back
+        if not stays.any():
             return pinched
-        # keep their vertices, so no part through them goes; the others are tried again
-        allowed[f[shown].ravel()] = False
+        # keep the blamed faces' vertices, so no part through them goes; the others are
+        # tried again
+        allowed[f[blame & np.isin(part, np.flatnonzero(stays))].ravel()] = False
     return mesh
 
 
@@ -1019,6 +1026,18 @@ def _mask(mesh: Mesh, camera: Camera) -> np.ndarray:
     from otsil.raster import rasterize_mask
 
     return rasterize_mask(mesh, camera)
+
+
+def _pixels_by(mesh: Mesh, camera: Camera, pixels: np.ndarray, label: np.ndarray, n: int):
+    """How many of ``pixels`` the faces of each label 0 … n − 1 (``label[face]``) cover."""
+    from otsil.raster import rasterize
+
+    if not pixels.any():
+        return np.zeros(n, dtype=np.int64)
+    frags = rasterize(mesh, camera, fragments=True).fragments
+    hit = pixels.ravel()[frags.pixel] & (label[frags.face] >= 0)
+    pairs = np.unique(label[frags.face[hit]] * pixels.size + frags.pixel[hit])
+    return np.bincount(pairs // pixels.size, minlength=n)
 
 
 def _covering(mesh: Mesh, camera: Camera, pixels: np.ndarray, label: np.ndarray) -> np.ndarray:
