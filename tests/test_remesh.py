@@ -554,6 +554,12 @@ def test_pinch_with_a_camera_keeps_what_the_silhouette_shows():
     _check_valid(kept, 2)
     np.testing.assert_array_equal(rasterize_mask(kept, cam), seen)
     assert kept.n_faces > base.n_faces + 10  # most of the fin is still there
+    # with a target: the fin goes where the target does not have it, stays where it does
+    assert _same_faces(pinch(shown, 0.5, camera=cam, target=rasterize_mask(base, cam)), base)
+    wanted = pinch(shown, 0.5, camera=cam, target=seen)
+    np.testing.assert_array_equal(rasterize_mask(wanted, cam), seen)
+    with pytest.raises(ValueError, match="one mask per camera"):
+        pinch(shown, 0.5, camera=cam, target=seen[:10])
 
 
 @settings(max_examples=10, deadline=None, derandomize=True)
