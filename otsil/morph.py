@@ -18,7 +18,7 @@ import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -242,6 +242,12 @@ class Refiner(Protocol):
     (:meth:`otsil.Integrator.reset`: hyper-parameters kept, moments reset),
     drops the transport warm starts and recomputes the face topology of the
     silhouette rasterizer (:func:`otsil.raster.mask_topology`).
+
+    A refiner may also have a ``finish(mesh, target)`` method (``target``: the
+    first view's mask): called once after the last iteration, its mesh
+    becomes the result's, with its faces from the last iteration on, and the
+    last record's IoUs are measured again on it
+    (:meth:`otsil.schedule.Remesher.finish` removes slivers).
     """
 
     def __call__(self, record: IterationRecord, mesh: Mesh) -> Mesh | None: ...
@@ -628,6 +634,7 @@ def morph(
             blas.restore_original_limits()
     if stopped in ("diverged", "error"):
         warnings.warn(message + "; keeping the last good mesh", RuntimeWarning, stacklevel=2)
+    mesh = _finished(refine, mesh, faces, history, views)
     snapshots[history[-1].iteration] = mesh.vertices
     first = views[0]
     return MorphResult(
@@ -767,6 +774,21 @@ def _transfer(old: Mesh, new: Mesh):
     from otsil.remesh import transfer
 
     return lambda values: transfer(values, old, new)
+
+
+def _finished(refine, mesh: Mesh, faces: dict, history: list, views) -> Mesh:
+    """The refiner's ``finish`` (:class:`Refiner`): its faces and the last record's IoUs."""
+    from otsil.raster import mask_topology
+
+    finish = getattr(refine, "finish", None)
+    new = None if finish is None else _refined(finish(mesh, views[0].mask))
+    if new is None or new is mesh:
+        return mesh
+    last = history[-1]
+    faces[last.iteration] = new.faces
+    scores, _ = _scores(new, views, mask_topology(new.faces))
+    history[-1] = replace(last, iou=float(np.mean(scores)), view_iou=scores)
+    return new
 
 
 def _refined(mesh) -> Mesh | None:

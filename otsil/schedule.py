@@ -60,6 +60,16 @@ class Remesher:
         finer surface to fit its outline with (None, the default: edges
         always scale with the image, one budget at every size; why it is off:
         ``docs/results.md``, hard targets).
+    thin : float
+        When the run ends (:meth:`finish`), pinch off the flat parts thinner
+        than the edges whose removal does not move the camera's silhouette
+        away from the target (:func:`otsil.remesh.pinch` with this ``thin``,
+        the camera and its target; 0: never). A part of the surface that the
+        morph squeezes below the edge length (a finger pressed into the body)
+        ends as a tube of slivers that no remesh can shorten. Not during the
+        run: removing even hidden parts changes how the surface moves next,
+        for the worse on some targets (``docs/results.md``, Armadillo →
+        Suzanne).
 
     Examples
     --------
@@ -78,10 +88,13 @@ class Remesher:
     max_faces: int | None = 25_000
     first: int | None = None
     finest: int | None = None
+    thin: float = 0.25
 
     def __post_init__(self):
         if not (np.isfinite(self.pixels) and self.pixels > 0):
             raise ValueError(f"pixels must be a positive number, got {self.pixels!r}")
+        if not (np.isfinite(self.thin) and self.thin >= 0):
+            raise ValueError(f"thin must be a non-negative number, got {self.thin!r}")
         names = ("reference", "every")
         optional = ("max_faces", "first", "finest")
         names += tuple(n for n in optional if getattr(self, n) is not None)
@@ -111,10 +124,33 @@ class Remesher:
         due = it % self.every == 0 or it == self.first
         if it == 0 or not due or (self.until is not None and it > self.until):
             return None
-        from otsil.remesh import face_budget, image_edge_length, remesh
+        from otsil.remesh import remesh
+
+        return remesh(mesh, self._length(mesh))
+
+    def finish(self, mesh: Mesh, target=None) -> Mesh:
+        """``mesh`` without its flat parts thinner than its edges that the camera does not see.
+
+        What :func:`otsil.morph` calls once after the last iteration (see
+        ``thin``), with the camera's target mask: the silhouette in ``camera``
+        changes only towards ``target`` (a sub-resolution fin sticking out of
+        it goes); without a target it is unchanged, pixel for pixel. Returns
+        ``mesh`` itself when nothing is pinched.
+        """
+        from otsil.remesh import pinch
+
+        for _ in range(3 if self.thin > 0 else 0):  # a pass leaves parts next to a pinched one
+            pinched = pinch(
+                mesh, self._length(mesh), camera=self.camera, target=target, thin=self.thin
+            )
+            if pinched is mesh:
+                break
+            mesh = pinched
+        return mesh
+
+    def _length(self, mesh: Mesh) -> np.ndarray:
+        from otsil.remesh import face_budget, image_edge_length
 
         length = image_edge_length(mesh, self.camera, self.edge_pixels())
         budget = self.face_budget()
-        if budget is not None:
-            length = face_budget(mesh, length, budget)
-        return remesh(mesh, length)
+        return length if budget is None else face_budget(mesh, length, budget)
