@@ -21,7 +21,12 @@ it is the notch's own outline retracting, the motion of an active contour:
   instead, by the same distance;
 - every rendered pixel within ``grow`` pixels of a *deficit* pixel (in the
   target, not rendered) moves towards the nearest such pixel, so holes in the
-  coverage close from their rim.
+  coverage close from their rim; by its distance to that pixel, but at most
+  by the *depth* of the deficit region it lies in (the largest distance
+  inside the region to its rim). Moved by their whole distance, the band of
+  pixels beside a deficit thinner than the band would overshoot it, and the
+  excess they leave behind would balance the excess term's retraction with
+  the outline about a pixel outside the target.
 
 The image vectors are lifted to vertices as the pixel strategy lifts its own
 (Eq. 10, face means, front and back faces alike): both layers of a sheet
@@ -101,7 +106,8 @@ def boundary_velocity(
         Largest displacement of an excess pixel, in rendering pixels.
     grow : float
         Width of the band around the deficit whose pixels move into it, in
-        rendering pixels (0: no growth term).
+        rendering pixels (0: no growth term); each moves by at most the depth
+        of the deficit region it moves into.
     thin : float
         An excess pixel is on a thin structure where the gradient of the
         smoothed distance to the background is shorter than this (it is
@@ -149,9 +155,15 @@ def boundary_velocity(
         u[..., 1] += speed * gy
     if grow > 0 and deficit.any():
         dist, (iy, ix) = ndi.distance_transform_edt(~deficit, return_indices=True)
+        region, n = ndi.label(deficit)
+        depth = np.zeros(n + 1)  # per deficit region: its largest distance to its rim
+        depth[1:] = ndi.maximum(ndi.distance_transform_edt(deficit), region, np.arange(1, n + 1))
         yy, xx = np.nonzero(rendered & (dist <= grow))
-        u[yy, xx, 0] += ix[yy, xx] - xx
-        u[yy, xx, 1] += iy[yy, xx] - yy
+        dx, dy = ix[yy, xx] - xx, iy[yy, xx] - yy
+        cap = depth[region[iy[yy, xx], ix[yy, xx]]]
+        scale = np.minimum(1.0, cap / np.maximum(np.hypot(dx, dy), 1e-12))
+        u[yy, xx, 0] += dx * scale
+        u[yy, xx, 1] += dy * scale
     velocity = _face_mean_lift(mesh, camera, render_cam, raster.fragments, rendered, u * k)
     return velocity, int(excess.sum()), int(deficit.sum()), int((rendered | target).sum())
 

@@ -48,8 +48,30 @@ def test_deficit_beside_the_silhouette_pulls_the_rim_out():
     assert n_deficit > 0
     right = mesh.vertices[:, 0] > 0.55
     left = mesh.vertices[:, 0] < -0.55
-    assert v[right, 0].mean() > 0.01  # world +x is image right
+    assert v[right, 0].mean() > 0.005  # world +x is image right (a 3 px deficit: moves <= 2 px)
     assert np.abs(v[left]).max() < 1e-12
+
+
+def _rim_motion_into(width):
+    # the slab's target is ``width`` columns wider on the right: the image motion of the rim
+    mesh, cam = _slab(), Camera.default(64)
+    mask = rasterize_mask(mesh, cam)
+    cols = np.flatnonzero(mask.any(axis=0))
+    target = mask.copy()
+    target[:, cols[-1] + 1 : cols[-1] + 1 + width] |= mask[:, cols[-1] : cols[-1] + 1]
+    v, _, n_deficit, _ = boundary_velocity(mesh, cam, target, resolution=64, grow=4.0)
+    assert n_deficit > 0
+    return np.einsum("nij,nj->ni", cam.jacobian(mesh.vertices), v)
+
+
+def test_the_growth_band_moves_no_farther_than_the_deficit_is_deep():
+    # a deficit one pixel deep: the 4 px band beside it moves by about a pixel, not by its
+    # own distance to it (up to 4 px, which overshoots and leaves the outline outside)
+    thin = _rim_motion_into(1)
+    assert 0.9 < np.abs(thin[:, 0]).max() < 1.05
+    assert np.abs(thin[:, 1]).max() < 0.05 * np.abs(thin[:, 0]).max()
+    # a deeper deficit lets the band move farther
+    assert np.abs(_rim_motion_into(4)[:, 0]).max() > 1.5
 
 
 def _strand_between_two_blocks():
