@@ -617,7 +617,11 @@ def morph(
             if reason is not None:
                 stopped = reason
                 break
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, SystemError) as err:
+        # Ctrl-C or SIGTERM (whose handler raises KeyboardInterrupt) that lands while
+        # compiled code is in a call back into Python reaches us as numba's SystemError
+        if isinstance(err, SystemError) and not _caused_by_interrupt(err):
+            raise
         stopped, message = "interrupted", f"interrupted after iteration {history[-1].iteration}"
     except IterationError as err:  # the last good mesh and the history stay
         stopped = "diverged" if isinstance(err, DivergedError) else "error"
@@ -789,6 +793,17 @@ def _finished(refine, mesh: Mesh, faces: dict, history: list, views) -> Mesh:
     scores, _ = _scores(new, views, mask_topology(new.faces))
     history[-1] = replace(last, iou=float(np.mean(scores)), view_iou=scores)
     return new
+
+
+def _caused_by_interrupt(err: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is among the causes (or contexts) of ``err``."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False
 
 
 def _refined(mesh) -> Mesh | None:

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import otsil
 from otsil import cli
 from otsil.camera import Camera
 from otsil.io import atomic_path, load_mesh, read_mask, write_mask
@@ -418,6 +419,8 @@ def test_write_errors_name_the_file_not_the_temporary(tmp_path):
 
 
 def test_sigterm_stops_like_ctrl_c_and_keeps_the_work(inputs, tmp_path, capsys, monkeypatch):
+    # loaded first, so the run makes no second first estimate (MorphResult.startup)
+    otsil.morph("sphere", "box", resolution=32, iterations=1, save=None)
     calls = []
     original = Centroids.velocity
 

@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 
+import otsil
 from otsil import cli
 from otsil.io import load_mesh, read_mask, write_mask
 from otsil.strategies import Centroids
@@ -88,14 +89,29 @@ def test_morph_writes_every_listed_file_and_refuses_to_overwrite(tmp_path, capsy
     assert read_mask(target).shape == (96, 96)
 
 
-def test_interrupt_keeps_what_was_finished(tmp_path, capsys, monkeypatch):
+def _interrupt():
+    raise KeyboardInterrupt
+
+
+def _interrupt_inside_compiled_code():
+    # what numba raises when the interrupt lands in one of its calls back into Python
+    try:
+        raise KeyboardInterrupt
+    except KeyboardInterrupt as exc:
+        raise SystemError("_numba_unpickle returned a result with an exception set") from exc
+
+
+@pytest.mark.parametrize("interrupt", [_interrupt, _interrupt_inside_compiled_code])
+def test_interrupt_keeps_what_was_finished(tmp_path, capsys, monkeypatch, interrupt):
+    # loaded first, so the run makes no second first estimate (MorphResult.startup)
+    otsil.morph("sphere", "box", resolution=32, iterations=1, save=None)
     calls = []
     original = Centroids.velocity
 
     def interrupted(self, *args, **kwargs):
         calls.append(1)
         if len(calls) == 5:
-            raise KeyboardInterrupt
+            interrupt()
         return original(self, *args, **kwargs)
 
     monkeypatch.setattr(Centroids, "velocity", interrupted)
@@ -168,3 +184,12 @@ def test_morph_dump_writes_one_npz_per_iteration(tmp_path, capsys):
     assert sorted(p.name for p in dump.iterdir()) == ["iteration_0001.npz", "iteration_0002.npz"]
     d = np.load(dump / "iteration_0002.npz")
     assert d["velocity"].shape == d["vertices"].shape == d["new_vertices"].shape
+
+
+def test_a_system_error_of_another_cause_is_not_taken_for_an_interrupt(monkeypatch):
+    def broken(self, *args, **kwargs):
+        raise SystemError("a bug, not an interrupt")
+
+    monkeypatch.setattr(Centroids, "velocity", broken)
+    with pytest.raises(SystemError, match="a bug"):
+        otsil.morph("sphere", "box", strategy="centroids", resolution=32, iterations=3, save=None)
