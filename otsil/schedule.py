@@ -68,8 +68,7 @@ class Remesher:
         morph squeezes below the edge length (a finger pressed into the body)
         ends as a tube of slivers that no remesh can shorten. Not during the
         run: removing even hidden parts changes how the surface moves next,
-        for the worse on some targets (``docs/results.md``, Armadillo →
-        Suzanne).
+        for the worse on some targets (``docs/results.md``, hard targets).
 
     Examples
     --------
